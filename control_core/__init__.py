@@ -1,0 +1,1 @@
+"""couchtrack's algorithms: pure numpy in, numpy out; no I/O, threads, asyncio or web."""

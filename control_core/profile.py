@@ -1,0 +1,267 @@
+"""Couch profile: every number that describes one couch, validated on load.
+
+A profile is a frozen, validated object built from a mapping (parsed TOML). Reading the file
+is the caller's job (``server.profiles``); this module only checks and exposes the values.
+Units: mm, s, V. Voltages in ``plant``, ``compensator``, ``model`` and ``tuning`` are
+*relative* to ``interface.v_zero`` (the voltage that requests no motion).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+AXES: tuple[str, str, str] = ("lat", "long", "vert")
+PLANT_MODELS: tuple[str, ...] = ("linear", "linear-dz", "friction", "nonlinear", "bilinear")
+
+
+class ProfileError(ValueError):
+    """A profile value is missing or out of range; the message names the key."""
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class Interface(_Frozen):
+    """The drive's velocity-request interface (absolute volts)."""
+
+    v_min: float
+    v_max: float
+    v_zero: float
+    max_velocity_mm_s: float = Field(gt=0, le=100)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Interface:
+        if not self.v_min < self.v_zero < self.v_max:
+            raise ValueError("need v_min < v_zero < v_max")
+        return self
+
+    @property
+    def rel_min(self) -> float:
+        """Lowest request relative to v_zero (V, < 0)."""
+        return self.v_min - self.v_zero
+
+    @property
+    def rel_max(self) -> float:
+        """Highest request relative to v_zero (V, > 0)."""
+        return self.v_max - self.v_zero
+
+
+class Axis(_Frozen):
+    """One translational axis: potentiometers and range of motion."""
+
+    fine_mm_per_v: float = Field(gt=0)
+    coarse_mm_per_v: float = Field(gt=0)
+    range_mm: tuple[float, float]
+
+    @model_validator(mode="after")
+    def _range(self) -> Axis:
+        lo, hi = self.range_mm
+        if not lo < 0 < hi:
+            raise ValueError("range_mm must be [negative, positive] around the start position")
+        return self
+
+
+class Potentiometer(_Frozen):
+    """Position read-back: ADC resolution and noise of the fine potentiometer."""
+
+    adc_bits: int = Field(ge=8, le=32)
+    adc_full_scale_v: float = Field(gt=0)
+    noise_v: float = Field(ge=0)
+
+
+class Bilinear(_Frozen):
+    """Coefficients of the bilinear model, paper equation (1), per sample Ts."""
+
+    a1: float = Field(gt=-1, lt=0)
+    b0: float = Field(gt=0)
+    eta01: float
+
+
+class Plant(_Frozen):
+    """The simulated couch (the truth the controller does not see)."""
+
+    gain: float = Field(gt=0)
+    time_constant_s: float = Field(gt=0, le=2)
+    dead_zone_v: tuple[float, float]
+    lut_v: tuple[float, ...]
+    lut_mm_s: tuple[float, ...]
+    coulomb_fraction: float = Field(gt=0, le=1)
+    bilinear: Bilinear
+
+    @model_validator(mode="after")
+    def _check(self) -> Plant:
+        lo, hi = self.dead_zone_v
+        if not lo < 0 < hi:
+            raise ValueError("dead_zone_v must be [negative, positive]")
+        if len(self.lut_v) != len(self.lut_mm_s) or len(self.lut_v) < 2:
+            raise ValueError("lut_v and lut_mm_s need the same length, at least 2")
+        if any(b <= a for a, b in zip(self.lut_v, self.lut_v[1:], strict=False)):
+            raise ValueError("lut_v must be strictly increasing")
+        if self.lut_v[0] != 0 or self.lut_mm_s[0] != 0:
+            raise ValueError("the look-up table must start at (0 V, 0 mm/s)")
+        return self
+
+
+class Simulation(_Frozen):
+    """What the simulated loop adds that the real system has."""
+
+    plant: Literal["linear", "linear-dz", "friction", "nonlinear", "bilinear"]
+    tracker_delay_s: float = Field(ge=0, le=2)
+    drive_delay_s: float = Field(ge=0, le=1)
+    extra_lag_s: float = Field(ge=0, le=1)
+    tracker_noise_mm: float = Field(ge=0, le=5)
+
+
+class Model(_Frozen):
+    """The controller's linear model: velocity lag plus integrator, and its drive delay."""
+
+    gain_mm_s_per_v: float = Field(gt=0)
+    time_constant_s: float = Field(gt=0, le=2)
+    drive_delay_s: float = Field(ge=0, le=1)
+
+
+class Torque(_Frozen):
+    """Motor-torque constraint -t_max <= theta1 (theta2 u - theta3 v) <= t_max."""
+
+    theta1: float = Field(gt=0)
+    theta2: float = Field(gt=0)
+    theta3: float = Field(ge=0)
+    t_max: float = Field(gt=0)
+
+
+class Compensator(_Frozen):
+    """Dead-zone inverse, paper section 2.6."""
+
+    small_offset_v: float = Field(ge=0, le=0.5)
+    pos_offset_v: float = Field(ge=0)
+    neg_offset_v: float = Field(ge=0)
+    f_pos: float = Field(gt=0)
+    f_neg: float = Field(gt=0)
+
+
+class Observer(_Frozen):
+    """Couch position/velocity observer noise model (steady-state Kalman)."""
+
+    measurement_noise_mm: float = Field(gt=0)
+    velocity_noise_mm_s: float = Field(gt=0)
+
+
+class CvKalman(_Frozen):
+    """Constant-velocity Kalman predictor (paper 2.5)."""
+
+    accel_noise_mm_s2: float = Field(gt=0)
+    measurement_noise_mm: float = Field(gt=0)
+
+
+class Pid(_Frozen):
+    """Gains of the PID baselines, on error in mm, output in V."""
+
+    kp: float = Field(ge=0)
+    ki: float = Field(ge=0)
+    kd: float = Field(ge=0)
+    derivative_filter_s: float = Field(gt=0)
+
+
+class AxisTuning(_Frozen):
+    q: float = Field(ge=0, le=1e6)
+    r: float = Field(gt=0, le=1e6)
+
+
+class Gating(_Frozen):
+    method: Literal["current", "predictive"]
+    threshold_mm: float = Field(ge=0.1, le=5)
+    min_on_s: float = Field(ge=0, le=10)
+    min_off_s: float = Field(ge=0, le=10)
+    order: int = Field(ge=1, le=3)
+    n_past: int = Field(ge=4, le=100)
+    n_future: int = Field(ge=1, le=50)
+    short_period_s: float = Field(gt=0, le=10)
+
+    @model_validator(mode="after")
+    def _fit(self) -> Gating:
+        if self.n_past <= self.order:
+            raise ValueError("n_past must exceed the polynomial order")
+        return self
+
+
+class Tuning(_Frozen):
+    """What a physicist tunes; one frozen object swapped in at a tick boundary."""
+
+    latency_s: float = Field(ge=0, le=1.5)
+    horizon_s: float = Field(ge=0.04, le=1.0)
+    predictor: Literal["cv-kalman", "none"] = "cv-kalman"
+    controller: Literal["mpc", "pid", "pid-ff", "smith-pid", "none"] = "mpc"
+    axes: dict[Literal["lat", "long", "vert"], AxisTuning]
+    gating: Gating
+
+    @model_validator(mode="after")
+    def _all_axes(self) -> Tuning:
+        missing = [a for a in AXES if a not in self.axes]
+        if missing:
+            raise ValueError(f"axes.{missing[0]} is missing")
+        return self
+
+
+class Profile(_Frozen):
+    name: str
+    description: str = ""
+    ts_s: float = Field(gt=0.001, le=0.1)
+    interface: Interface
+    axes: dict[Literal["lat", "long", "vert"], Axis]
+    potentiometer: Potentiometer
+    plant: Plant
+    simulation: Simulation
+    model: Model
+    torque: Torque
+    compensator: Compensator
+    observer: Observer
+    cv_kalman: CvKalman
+    pid: Pid
+    tuning: Tuning
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Profile:
+        missing = [a for a in AXES if a not in self.axes]
+        if missing:
+            raise ValueError(f"axes.{missing[0]} is missing")
+        c, i = self.compensator, self.interface
+        if c.f_pos * i.rel_max + c.pos_offset_v > i.rel_max + 1e-9:
+            raise ValueError("compensator: f_pos * v_max + pos_offset_v exceeds the interface")
+        if c.f_neg * -i.rel_min + c.neg_offset_v > -i.rel_min + 1e-9:
+            raise ValueError("compensator: f_neg * |v_min| + neg_offset_v exceeds the interface")
+        return self
+
+    def samples(self, seconds: float) -> int:
+        """Whole samples in a duration (rounded to nearest), >= 0."""
+        return max(0, round(seconds / self.ts_s))
+
+
+def _location(error: dict[str, Any]) -> str:
+    return ".".join(str(p) for p in error["loc"]) or "(top level)"
+
+
+def parse_profile(data: Mapping[str, Any], source: str) -> Profile:
+    """Validate a parsed profile mapping.
+
+    Parameters
+    ----------
+    data : mapping
+        The parsed TOML document.
+    source : str
+        Where it came from (a path), used in error messages.
+
+    Raises
+    ------
+    ProfileError
+        Naming the source and the first offending key.
+    """
+    try:
+        return Profile.model_validate(dict(data))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        msg = first["msg"].removeprefix("Value error, ")
+        raise ProfileError(f"{source}: {_location(first)}: {msg}") from None

@@ -1,0 +1,1 @@
+"""Surrogate motion signals: the trajectory CSV contract and built-in scenarios."""

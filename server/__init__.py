@@ -1,0 +1,1 @@
+"""couchtrack's real-time side: command line, loop, hardware, sessions and API."""
