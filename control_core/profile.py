@@ -9,12 +9,14 @@ Units: mm, s, V. Voltages in ``plant``, ``compensator``, ``model`` and ``tuning`
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 AXES: tuple[str, str, str] = ("lat", "long", "vert")
 PLANT_MODELS: tuple[str, ...] = ("linear", "linear-dz", "friction", "nonlinear", "bilinear")
+
+M = TypeVar("M", bound=BaseModel)
 
 
 class ProfileError(ValueError):
@@ -229,6 +231,9 @@ class Profile(_Frozen):
         if missing:
             raise ValueError(f"axes.{missing[0]} is missing")
         c, i = self.compensator, self.interface
+        lo, hi = self.plant.dead_zone_v
+        if not (i.rel_min < lo and hi < i.rel_max):
+            raise ValueError("plant.dead_zone_v must lie inside the interface range")
         if c.f_pos * i.rel_max + c.pos_offset_v > i.rel_max + 1e-9:
             raise ValueError("compensator: f_pos * v_max + pos_offset_v exceeds the interface")
         if c.f_neg * -i.rel_min + c.neg_offset_v > -i.rel_min + 1e-9:
@@ -261,6 +266,24 @@ def parse_profile(data: Mapping[str, Any], source: str) -> Profile:
     """
     try:
         return Profile.model_validate(dict(data))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        msg = first["msg"].removeprefix("Value error, ")
+        raise ProfileError(f"{source}: {_location(first)}: {msg}") from None
+
+
+def with_changes(obj: M, source: str, **changes: Any) -> M:
+    """A validated copy of a profile part with some fields changed.
+
+    ``model_copy(update=...)`` skips validation; this does not.
+
+    Raises
+    ------
+    ProfileError
+        Naming ``source`` and the offending field.
+    """
+    try:
+        return type(obj).model_validate({**obj.model_dump(), **changes})
     except ValidationError as exc:
         first = exc.errors()[0]
         msg = first["msg"].removeprefix("Value error, ")

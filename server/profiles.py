@@ -13,8 +13,11 @@ DEFAULT_PROFILE = "elekta-precise-clinical"
 
 def builtin_profile_names() -> list[str]:
     """Names of the profiles shipped in the ``profiles`` package."""
-    return sorted(p.name.removesuffix(".toml") for p in resources.files("profiles").iterdir()
-                  if p.name.endswith(".toml"))
+    return sorted(
+        p.name.removesuffix(".toml")
+        for p in resources.files("profiles").iterdir()
+        if p.name.endswith(".toml")
+    )
 
 
 def load_profile(name_or_path: str = DEFAULT_PROFILE) -> Profile:

@@ -7,7 +7,9 @@ from scipy.signal import cont2discrete
 from control_core.linear_model import discretize
 
 
-@pytest.mark.parametrize(("k", "t", "ts"), [(20.0, 0.1108, 0.02), (5.0, 0.5, 0.01), (64.0, 0.05, 0.04)])
+@pytest.mark.parametrize(
+    ("k", "t", "ts"), [(20.0, 0.1108, 0.02), (5.0, 0.5, 0.01), (64.0, 0.05, 0.04)]
+)
 def test_zoh_matches_scipy(k, t, ts):
     ac = np.array([[0.0, 1.0], [0.0, -1.0 / t]])
     bc = np.array([[0.0], [k / t]])

@@ -73,5 +73,13 @@ class Trajectory:
         n = min(len(self.t_s), max(1, round(duration_s / self.ts_s)))
         end = n * self.ts_s
         zones = tuple(Zone(z.name, z.t0_s, min(z.t1_s, end)) for z in self.zones if z.t0_s < end)
-        return Trajectory(self.name, self.ts_s, self.t_s[:n], self.target_mm[:n],
-                          self.valid[:n], self.compensate[:n], self.moving_axes, zones)
+        return Trajectory(
+            self.name,
+            self.ts_s,
+            self.t_s[:n],
+            self.target_mm[:n],
+            self.valid[:n],
+            self.compensate[:n],
+            self.moving_axes,
+            zones,
+        )

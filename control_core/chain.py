@@ -1,0 +1,291 @@
+"""The compensation chain: one object per axis, and the three-axis chain over them.
+
+Per axis, each tick (paper 2.7, DESIGN.md architecture)::
+
+    tracker sample ─► predictor ─► reference ─► controller (MPC or baseline)
+                                                  ▲          │ u (linear domain, V)
+    potentiometer ─► observer (position, velocity)┘          ▼
+                                              dead-zone inverse ─► limits ─► drive (V)
+
+Timing (samples of Ts, see ``control_core.controller``): the tracker sample that arrives at
+tick k shows the target at k - (H_L - d), where H_L is the total latency the controller
+compensates (``tuning.latency_s``) and d the modelled drive delay; so the couch position
+y(k+d+1+i) is steered to the negated prediction H_L+1+i samples past the latest sample.
+
+The chain owns no clock: ``step()`` is called once per tick by the offline simulator or by
+the real-time server, with the same code path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from control_core.baselines import make_baseline
+from control_core.compensator import DeadZoneInverse
+from control_core.controller import ControlInput, Controller
+from control_core.gating import BeamGate
+from control_core.linear_model import DiscreteAxisModel, from_profile
+from control_core.mpc import MpcController, MpcParams
+from control_core.observer import CouchObserver
+from control_core.predictors import Predictor, make_predictor
+from control_core.profile import AXES, Profile, Tuning
+
+
+class ChainConfigError(ValueError):
+    """The profile and tuning do not make a runnable chain; the message names the field."""
+
+
+@dataclass(frozen=True, slots=True)
+class AxisTick:
+    """What one axis did in one tick.
+
+    Attributes
+    ----------
+    u_v : float
+        Controller output, linear domain (V, relative to zero motion); 0 when not compensating.
+    drive_v : float
+        Absolute voltage requested from the drive, after the dead-zone inverse and limits.
+    predicted_mm : float
+        Predicted target position at this tick (mm; the latest sample carried over the
+        tracker delay).
+    reference_mm : float
+        Couch reference for the tick at which u_v starts to act (mm).
+    torque : float
+        theta1 (theta2 u - theta3 v) for the applied command, with v predicted for the tick
+        the command acts (mm/s^2 equivalent).
+    violation : bool
+        The applied command breaks a velocity or torque constraint.
+    solver_ok, fallback, exhausted : bool
+        Controller status (see ``ControlOutput``).
+    """
+
+    u_v: float
+    drive_v: float
+    predicted_mm: float
+    reference_mm: float
+    torque: float
+    violation: bool
+    solver_ok: bool
+    fallback: bool
+    exhausted: bool
+
+
+def make_controller(
+    profile: Profile, tuning: Tuning, axis: str, model: DiscreteAxisModel
+) -> Controller:
+    """The controller named by ``tuning.controller`` for one axis."""
+    if tuning.controller == "mpc":
+        return MpcController(MpcParams.from_profile(profile, axis, tuning), model)
+    return make_baseline(tuning.controller, profile, axis, tuning)
+
+
+class AxisChain:
+    """Predictor, observer, controller, dead-zone inverse and limits for one axis.
+
+    Parameters
+    ----------
+    profile : Profile
+    tuning : Tuning
+        Frozen; a tuning change builds a new chain.
+    axis : {"lat", "long", "vert"}
+    """
+
+    _TORQUE_TOLERANCE = 1e-3  # relative excess over t_max counted as a violation
+
+    def __init__(self, profile: Profile, tuning: Tuning, axis: str) -> None:
+        ts = profile.ts_s
+        self._model = from_profile(profile.model, ts)
+        self._delay = profile.samples(profile.model.drive_delay_s)
+        if self._delay < 1:
+            raise ChainConfigError("model.drive_delay_s must be at least one sample (ts_s)")
+        latency = profile.samples(tuning.latency_s)
+        horizon = profile.samples(tuning.horizon_s)
+        if latency < self._delay:
+            raise ChainConfigError(
+                f"latency_s ({tuning.latency_s} s) is shorter than the modelled drive delay "
+                f"({profile.model.drive_delay_s} s)"
+            )
+        self._leads = np.arange(latency + 1, latency + horizon + 1)
+        self._lead_now = np.array([latency - self._delay])
+        self._predictor: Predictor = make_predictor(tuning.predictor, profile)
+        self._observer = CouchObserver(self._model, profile.observer)
+        self._controller = make_controller(profile, tuning, axis, self._model)
+        self._compensator = DeadZoneInverse(profile.compensator)
+        self._interface = profile.interface
+        self._range = profile.axes[axis].range_mm
+        self._torque = profile.torque
+        self._pending = np.zeros(self._delay)
+        self._u_prev = 0.0
+        self._last_sample: float | None = None
+        self._was_compensating = False
+
+    @property
+    def delay_samples(self) -> int:
+        """Modelled drive delay d (samples)."""
+        return self._delay
+
+    def step(self, measured_mm: float, sample_mm: float | None, enabled: bool) -> AxisTick:
+        """Advance one tick.
+
+        Parameters
+        ----------
+        measured_mm : float
+            Couch position from the potentiometer (mm).
+        sample_mm : float or None
+            Tracker sample of the target (mm), None when the marker is not seen.
+        enabled : bool
+            Compensation requested (operator enable and no latched fault).
+        """
+        self._predictor.update(sample_mm)
+        if sample_mm is not None:
+            self._last_sample = sample_mm
+        position, velocity = self._observer.update(measured_mm, float(self._pending[0]))
+        reference = -self._predictor.forecast(self._leads)
+        predicted_now = float(self._predictor.forecast(self._lead_now)[0])
+
+        compensating = enabled and self._last_sample is not None
+        if compensating and not self._was_compensating:
+            self._controller.reset()
+        self._was_compensating = compensating
+        if compensating:
+            out = self._controller.step(
+                ControlInput(
+                    position_mm=position,
+                    velocity_mm_s=velocity,
+                    measured_mm=measured_mm,
+                    pending_v=self._pending,
+                    u_prev_v=self._u_prev,
+                    reference_mm=reference,
+                    reference_measured_mm=-self._last_sample,
+                )
+            )
+            u, solver_ok, fallback, exhausted = out.u_v, out.solver_ok, out.fallback, out.exhausted
+        else:
+            u, solver_ok, fallback, exhausted = 0.0, True, False, False
+
+        drive_rel = self._limit(self._compensator.apply(u), measured_mm)
+        u_effective = u if drive_rel != 0.0 else 0.0
+        torque = self._torque_of(u_effective, position, velocity)
+        violation = not self._interface.rel_min <= drive_rel <= self._interface.rel_max or abs(
+            torque
+        ) > self._torque.t_max * (1 + self._TORQUE_TOLERANCE)
+        self._pending = np.roll(self._pending, -1)
+        self._pending[-1] = u_effective
+        self._u_prev = u
+        return AxisTick(
+            u_v=u,
+            drive_v=self._interface.v_zero + drive_rel,
+            predicted_mm=predicted_now,
+            reference_mm=float(reference[0]),
+            torque=torque,
+            violation=violation,
+            solver_ok=solver_ok,
+            fallback=fallback,
+            exhausted=exhausted,
+        )
+
+    def _limit(self, drive_rel: float, measured_mm: float) -> float:
+        """Range of motion first (no request further out past a range end), then the
+        interface's voltage range."""
+        lo, hi = self._range
+        if (measured_mm >= hi and drive_rel > 0) or (measured_mm <= lo and drive_rel < 0):
+            return 0.0
+        return min(max(drive_rel, self._interface.rel_min), self._interface.rel_max)
+
+    def _torque_of(self, u: float, position: float, velocity: float) -> float:
+        """Torque-constraint value of command u, with the velocity predicted (through the
+        pending commands) for the tick at which u starts to act."""
+        a, b = self._model.a, self._model.b
+        y, v = position, velocity
+        for pending in self._pending:
+            y, v = a[0, 0] * y + a[0, 1] * v + b[0] * pending, a[1, 1] * v + b[1] * pending
+        t = self._torque
+        return t.theta1 * (t.theta2 * u - t.theta3 * v)
+
+
+@dataclass(frozen=True, slots=True)
+class TickOutput:
+    """The three-axis chain's result for one tick.
+
+    Attributes
+    ----------
+    axes : dict of str to AxisTick
+    beam_on : bool
+        Gating allows the beam.
+    compensating : bool
+        Every axis is compensating (enabled, target seen at least once, solver usable).
+    error_estimate_mm : dict of str to float
+        Residual error as the system measures it: the latest tracker sample plus the couch
+        position at the time of that sample (NaN while the marker is lost).
+    """
+
+    axes: dict[str, AxisTick]
+    beam_on: bool
+    compensating: bool
+    error_estimate_mm: dict[str, float]
+
+
+class CouchChain:
+    """Independent axis chains plus beam gating on their combined error.
+
+    Parameters
+    ----------
+    profile : Profile
+    tuning : Tuning
+    axes : tuple of str
+        The axes to run (default all three; the simulator runs only the moving ones).
+    """
+
+    def __init__(self, profile: Profile, tuning: Tuning, axes: tuple[str, ...] = AXES) -> None:
+        self.profile, self.tuning, self.axes = profile, tuning, axes
+        self._chains = {axis: AxisChain(profile, tuning, axis) for axis in axes}
+        self._gate = BeamGate(tuning.gating, profile.ts_s)
+        tracker_delay = profile.samples(tuning.latency_s) - profile.samples(
+            profile.model.drive_delay_s
+        )
+        self._couch_history = np.zeros((tracker_delay + 1, len(axes)))
+        self._fault = False
+
+    @property
+    def faulted(self) -> bool:
+        """A controller ran out of fallback; compensation stays off until ``rearm()``."""
+        return self._fault
+
+    def rearm(self) -> None:
+        """Clear a latched controller fault."""
+        self._fault = False
+
+    def step(self, couch_mm: np.ndarray, target_mm: np.ndarray | None, enabled: bool) -> TickOutput:
+        """Advance every axis one tick.
+
+        Parameters
+        ----------
+        couch_mm : ndarray, shape (len(axes),)
+            Potentiometer readings (mm).
+        target_mm : ndarray, shape (len(axes),), or None
+            Tracker sample (mm), None while the marker is lost.
+        enabled : bool
+            Compensation requested.
+        """
+        self._couch_history = np.roll(self._couch_history, 1, axis=0)
+        self._couch_history[0] = couch_mm
+        run = enabled and not self._fault
+        ticks = {}
+        for i, (axis, chain) in enumerate(self._chains.items()):
+            sample = None if target_mm is None else float(target_mm[i])
+            ticks[axis] = chain.step(float(couch_mm[i]), sample, run)
+        if any(t.exhausted for t in ticks.values()):
+            self._fault = True
+        if target_mm is None:
+            error = np.full(len(self.axes), np.nan)
+        else:
+            error = target_mm + self._couch_history[-1]
+        beam_on = self._gate.step(error)
+        return TickOutput(
+            axes=ticks,
+            beam_on=beam_on,
+            compensating=run and not self._fault,
+            error_estimate_mm=dict(zip(self.axes, error.tolist(), strict=True)),
+        )

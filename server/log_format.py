@@ -1,0 +1,27 @@
+"""The per-tick log's columns (DESIGN.md contract), shared by every writer of session logs."""
+
+from __future__ import annotations
+
+from control_core.profile import AXES
+
+TICK_FIELDS: tuple[str, ...] = ("t", "beam_on", "compensating", "target_seen")
+"""Per-tick columns: time (s), beam permit (0/1), compensating (0/1), marker seen (0/1)."""
+
+AXIS_FIELDS: tuple[str, ...] = (
+    "target_mm",
+    "couch_mm",
+    "predicted_mm",
+    "error_mm",
+    "u_v",
+    "drive_v",
+    "measured_mm",
+    "reference_mm",
+)
+"""Per-axis columns, each prefixed ``<axis>_``: target, couch position, predicted target,
+residual error = target + couch, controller output (linear domain), drive voltage sent
+(absolute), potentiometer reading, couch reference when the command acts."""
+
+
+def log_header() -> list[str]:
+    """All column names in order: tick fields, then every axis (lat, long, vert)."""
+    return [*TICK_FIELDS, *(f"{axis}_{field}" for axis in AXES for field in AXIS_FIELDS)]

@@ -1,0 +1,111 @@
+"""``couchtrack simulate``: run the chain offline and report it like the paper's Table 1."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from control_core.profile import Profile, Tuning
+from control_core.simulation import (
+    SimulationRun,
+    gating_of,
+    run_metrics,
+    run_simulation,
+    zone_metrics,
+)
+from server.options import BadOption, setup_from_args, trajectory_from_args, tuning_from_args
+from server.profiles import load_profile
+
+
+def simulation_result(run: SimulationRun, profile: Profile, tuning: Tuning, wall_s: float) -> dict:
+    """The contract's ``simulate --json`` object, plus gating and set-up extensions."""
+    duration = run.trajectory.duration_s
+    setup = run.setup
+    return {
+        "scenario": run.trajectory.name,
+        "profile": profile.name,
+        "plant": setup.plant,
+        "predictor": tuning.predictor,
+        "controller": tuning.controller,
+        "latency_s": tuning.latency_s,
+        "duration_s": duration,
+        "wall_s": wall_s,
+        "realtime_factor": duration / wall_s if wall_s > 0 else float("inf"),
+        "simulated_latency_s": setup.tracker_delay_s + setup.drive_delay_s + setup.extra_lag_s,
+        "axes": run_metrics(run),
+        "zones": zone_metrics(run),
+        "gating": asdict(gating_of(run, tuning))
+        | {"method": tuning.gating.method, "threshold_mm": tuning.gating.threshold_mm},
+        "solver_failures": run.solver_failures,
+    }
+
+
+_COLUMNS = (
+    ("rmse_mm", "RMSE", "{:6.2f}"),
+    ("mean_mm", "mean", "{:6.2f}"),
+    ("p95_mm", "p95", "{:6.2f}"),
+    ("max_mm", "max", "{:6.2f}"),
+    ("c_ctrl", "C_ctrl", "{:7.3f}"),
+    ("uncompensated_rmse_mm", "uncomp", "{:7.2f}"),
+    ("max_velocity_mm_s", "max|v|", "{:7.1f}"),
+    ("constraint_violations", "viol", "{:5d}"),
+)
+
+
+def format_table(result: dict) -> str:
+    """A readable report: the run's settings, per-zone and whole-run metrics, gating."""
+    head = (
+        f"{result['scenario']} | profile {result['profile']} | plant {result['plant']} | "
+        f"predictor {result['predictor']} | controller {result['controller']} | "
+        f"latency {result['latency_s']:.2f} s (simulated {result['simulated_latency_s']:.2f} s)"
+    )
+    lines = [
+        head,
+        f"{result['duration_s']:.1f} s simulated in {result['wall_s']:.2f} s "
+        f"({result['realtime_factor']:.0f}x real time)",
+        "",
+        "Residual target motion (error = target + couch), mm; C_ctrl in V",
+        f"{'zone':<13}{'t [s]':>12}  {'axis':<5}"
+        + "".join(f"{title:>{len(fmt.format(0))}}" for _, title, fmt in _COLUMNS),
+    ]
+    rows = [(z["name"], f"{z['t0']:.0f}-{z['t1']:.0f}", z["axes"]) for z in result["zones"]]
+    rows.append(("whole run", f"0-{result['duration_s']:.0f}", result["axes"]))
+    for name, span, axes in rows:
+        for axis, m in axes.items():
+            cells = "".join(fmt.format(m[key]) for key, _, fmt in _COLUMNS)
+            lines.append(f"{name:<13}{span:>12}  {axis:<5}{cells}")
+    g = result["gating"]
+    lines += [
+        "",
+        f"Gating ({g['method']}, {g['threshold_mm']:.1f} mm): beam on "
+        f"{100 * g['duty_cycle']:.1f} % of the time, {g['switch_count']} switches, "
+        f"{g['short_on_periods']} short beam-on periods of {g['beam_on_periods']}",
+    ]
+    if result["solver_failures"]:
+        lines.append(f"Solver failures: {result['solver_failures']} ticks (fallback used)")
+    return "\n".join(lines)
+
+
+def run_simulate_command(args: argparse.Namespace) -> int:
+    """Parse, simulate, report; returns the exit status."""
+    profile = load_profile(args.profile)
+    tuning = tuning_from_args(profile, args)
+    setup = setup_from_args(profile, args)
+    trajectory = trajectory_from_args(profile, args)
+    out_dir = Path(args.out) if args.out else None
+    if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
+        raise BadOption(f"--out: {out_dir} exists and is not a folder")
+    start = time.perf_counter()
+    run = run_simulation(trajectory, profile, tuning, setup, seed=args.seed)
+    result = simulation_result(run, profile, tuning, time.perf_counter() - start)
+    if out_dir is not None:
+        from server.sim_outputs import write_outputs
+
+        write_outputs(out_dir, run, result, tuning)
+        print(f"wrote {out_dir}/log.csv, result.json, tracking.png, control.png", file=sys.stderr)
+    print(json.dumps(result) if args.json else format_table(result))
+    return 0

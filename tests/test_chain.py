@@ -1,0 +1,125 @@
+"""The chain's timing convention, limits and fault latch, end to end with a matched plant."""
+
+import numpy as np
+import pytest
+
+from control_core.chain import AxisChain, ChainConfigError, CouchChain
+from control_core.controller import ControlOutput
+from control_core.profile import with_changes
+from control_core.signals.trajectory import Trajectory, Zone
+from control_core.simulation import run_simulation
+from server.profiles import load_profile
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile()
+
+
+def matched(profile):
+    """A profile whose simulated couch is exactly the controller's model: linear plant, no
+    dead-zone inverse, no noise."""
+    comp = with_changes(
+        profile.compensator,
+        "test",
+        small_offset_v=0.0,
+        pos_offset_v=0.0,
+        neg_offset_v=0.0,
+        f_pos=1.0,
+        f_neg=1.0,
+    )
+    pot = with_changes(profile.potentiometer, "test", noise_v=0.0, adc_bits=32)
+    return with_changes(
+        profile, "test", compensator=comp.model_dump(), potentiometer=pot.model_dump()
+    )
+
+
+def ramp(profile, speed_mm_s=5.0, duration_s=7.0):
+    n = round(duration_s / profile.ts_s)
+    t = np.arange(n) * profile.ts_s
+    target = np.zeros((n, 3))
+    target[:, 1] = speed_mm_s * t - 15.0
+    ones = np.ones(n, dtype=bool)
+    return Trajectory(
+        "ramp", profile.ts_s, t, target, ones, ones, ("long",), (Zone("normal", 0.0, duration_s),)
+    )
+
+
+def test_modelled_latency_is_compensated_exactly(profile):
+    p = matched(profile)
+    setup = with_changes(
+        p.simulation, "test", plant="linear", extra_lag_s=0.0, tracker_noise_mm=0.0
+    )
+    run = run_simulation(ramp(p), p, p.tuning, setup)
+    settled = run.trajectory.t_s > 4.0
+    # one tick of timing error would leave 5 mm/s * 0.02 s = 0.1 mm
+    assert np.abs(run.error_mm[settled, 0]).max() < 0.02
+
+
+def test_unmodelled_lag_leaves_velocity_times_lag(profile):
+    p = matched(profile)
+    setup = with_changes(
+        p.simulation, "test", plant="linear", extra_lag_s=0.08, tracker_noise_mm=0.0
+    )
+    run = run_simulation(ramp(p), p, p.tuning, setup)
+    settled = run.trajectory.t_s > 5.0
+    # a ramp lags by speed * lag once the feedback has settled; the observer sees the couch,
+    # so feedback removes part of it: the residual lies between 0 and 5 mm/s * 0.08 s
+    residual = np.abs(run.error_mm[settled, 0]).mean()
+    assert 0.05 < residual <= 0.4 + 0.02
+
+
+def test_drive_delay_shorter_than_a_tick_is_refused(profile):
+    model = with_changes(profile.model, "test", drive_delay_s=0.0)
+    bad = with_changes(profile, "test", model=model.model_dump())
+    with pytest.raises(ChainConfigError, match="drive_delay_s"):
+        AxisChain(bad, bad.tuning, "long")
+
+
+def test_latency_below_drive_delay_is_refused(profile):
+    tuning = with_changes(profile.tuning, "test", latency_s=0.04)
+    with pytest.raises(ChainConfigError, match="latency_s"):
+        AxisChain(profile, tuning, "long")
+
+
+def test_disabled_chain_requests_no_motion(profile):
+    chain = CouchChain(profile, profile.tuning)
+    for k in range(50):
+        out = chain.step(np.zeros(3), np.array([0.0, 5.0 * np.sin(k / 10), 0.0]), False)
+        assert not out.compensating
+        for tick in out.axes.values():
+            assert tick.u_v == 0.0 and tick.drive_v == profile.interface.v_zero
+
+
+def test_range_limit_blocks_motion_further_out(profile):
+    chain = AxisChain(profile, profile.tuning, "long")
+    hi = profile.axes["long"].range_mm[1]
+    ticks = [chain.step(hi + 1.0, -(hi + 20.0), True) for _ in range(20)]  # reference further out
+    assert all(t.drive_v == profile.interface.v_zero for t in ticks)
+
+
+class _Exhausted:
+    def step(self, inp):
+        return ControlOutput(u_v=0.0, solver_ok=False, fallback=False, exhausted=True)
+
+    def reset(self):
+        pass
+
+
+def test_exhausted_solver_latches_a_fault_until_rearmed(profile):
+    chain = CouchChain(profile, profile.tuning, ("long",))
+    chain._chains["long"]._controller = _Exhausted()
+    chain.step(np.zeros(1), np.array([1.0]), True)
+    assert chain.faulted
+    out = chain.step(np.zeros(1), np.array([1.0]), True)
+    assert not out.compensating and out.axes["long"].drive_v == 0.0
+    chain.rearm()
+    assert not chain.faulted
+
+
+def test_gating_holds_the_beam_while_the_marker_is_lost(profile):
+    chain = CouchChain(profile, profile.tuning, ("long",))
+    for _ in range(100):  # longer than min_off_s and the tracker delay
+        chain.step(np.zeros(1), np.array([0.0]), True)
+    assert chain.step(np.zeros(1), np.array([0.0]), True).beam_on
+    assert not chain.step(np.zeros(1), None, True).beam_on

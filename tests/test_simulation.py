@@ -1,0 +1,118 @@
+"""Closed-loop checks of the whole chain, including the honesty check that the simulator is
+not too easy (the paper measured 0.81-1.03 mm in the normal zones on the real couch)."""
+
+import numpy as np
+import pytest
+
+from control_core.profile import with_changes
+from control_core.signals.scenarios import builtin_scenario
+from control_core.simulation import run_simulation, zone_metrics
+from server.profiles import load_profile
+
+
+def simulate(
+    controller="mpc",
+    predictor="cv-kalman",
+    scenario="paper-sinusoid",
+    duration=None,
+    profile=None,
+    seed=0,
+    **setup_changes,
+):
+    profile = profile or load_profile()
+    tuning = with_changes(profile.tuning, "test", controller=controller, predictor=predictor)
+    setup = with_changes(profile.simulation, "test", **setup_changes)
+    trajectory = builtin_scenario(scenario, profile.ts_s, seed=seed)
+    if duration:
+        trajectory = trajectory.truncated(duration)
+    return run_simulation(trajectory, profile, tuning, setup, seed=seed)
+
+
+def without_dead_zone_inverse(profile):
+    """For a plant without a dead zone there is nothing to invert."""
+    comp = with_changes(
+        profile.compensator,
+        "test",
+        small_offset_v=0.0,
+        pos_offset_v=0.0,
+        neg_offset_v=0.0,
+        f_pos=1.0,
+        f_neg=1.0,
+    )
+    return with_changes(profile, "test", compensator=comp.model_dump())
+
+
+@pytest.fixture(scope="module")
+def paper_mpc():
+    run = simulate()
+    return run, {z["name"]: z for z in zone_metrics(run)}
+
+
+def test_normal_zones_are_as_hard_as_on_the_real_couch(paper_mpc):
+    _, zones = paper_mpc
+    normal = [z for name, z in zones.items() if name.startswith("normal")]
+    assert len(normal) == 3
+    for zone in normal:
+        for axis in ("long", "vert"):
+            assert 0.5 <= zone["axes"][axis]["rmse_mm"] <= 1.6, (zone["name"], axis)
+
+
+def test_marker_loss_zone_is_worse_than_every_normal_zone(paper_mpc):
+    _, zones = paper_mpc
+    for axis in ("long", "vert"):
+        worst_normal = max(
+            z["axes"][axis]["rmse_mm"] for n, z in zones.items() if n.startswith("normal")
+        )
+        assert zones["marker-loss"]["axes"][axis]["rmse_mm"] > worst_normal
+
+
+def test_off_zone_leaves_the_whole_motion(paper_mpc):
+    run, zones = paper_mpc
+    t = run.trajectory.t_s
+    off = (t >= 105.0) & (t < 130)  # after the couch has come to rest (9 time constants)
+    assert np.abs(run.velocity_mm_s[off]).max() < 0.05
+    for i in range(len(run.axes)):
+        err, tgt = run.error_mm[off, i], run.target_mm[off, i]
+        assert np.std(err) == pytest.approx(np.std(tgt), rel=0.02)
+    assert not run.compensating[off].any()
+
+
+def test_no_controller_equals_uncompensated():
+    run = simulate(controller="none", duration=60)
+    for i in range(len(run.axes)):
+        rmse = np.sqrt(np.mean(run.error_mm[:, i] ** 2))
+        uncompensated = np.sqrt(np.mean(run.target_mm[:, i] ** 2))
+        assert rmse == pytest.approx(uncompensated, rel=0.02)
+    assert np.abs(run.couch_mm).max() == 0.0
+
+
+def test_mpc_never_violates_a_constraint_on_the_paper_trace(paper_mpc):
+    run, _ = paper_mpc
+    assert not run.violation.any()
+    assert (run.drive_v >= -2.0).all() and (run.drive_v <= 2.0).all()
+
+
+@pytest.mark.parametrize("plant", ["linear", "linear-dz", "friction", "nonlinear", "bilinear"])
+def test_every_plant_is_compensated(plant):
+    profile = load_profile()
+    if plant == "linear":
+        profile = without_dead_zone_inverse(profile)
+    run = simulate(plant=plant, duration=40, profile=profile)
+    settled = run.trajectory.t_s > 10
+    rmse = np.sqrt(np.mean(run.error_mm[settled] ** 2, axis=0))
+    uncompensated = np.sqrt(np.mean(run.target_mm[settled] ** 2, axis=0))
+    assert (rmse < 0.5 * uncompensated).all(), (plant, rmse, uncompensated)
+
+
+def test_research_interface_runs_around_five_volts():
+    run = simulate(profile=load_profile("elekta-precise-research"), duration=30)
+    assert (run.drive_v >= 3.0).all() and (run.drive_v <= 7.0).all()
+    assert abs(np.median(run.drive_v) - 5.0) < 0.5
+    settled = run.trajectory.t_s > 10
+    assert np.sqrt(np.mean(run.error_mm[settled] ** 2)) < 1.6
+
+
+def test_same_seed_same_run_and_different_seed_different_noise():
+    a, b, c = simulate(duration=10), simulate(duration=10), simulate(duration=10, seed=1)
+    np.testing.assert_array_equal(a.error_mm, b.error_mm)
+    assert np.abs(a.measured_mm - c.measured_mm).max() > 0.001
