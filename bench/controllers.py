@@ -1,8 +1,12 @@
 """Benchmark: the paper's controllers side by side on the three built-in scenarios.
 
 PID, PID + Kalman feed-forward, Smith predictor + PID and MPC (all with the cv-kalman
-predictor where they use one), default profile and plant. Prints a Markdown table of the
-residual RMSE per axis (normal zones), control effort and constraint violations.
+predictor where they use one), default profile and plant, each scenario with the surrogate
+source the paper used for it: the sinusoid from the video tracker (the profile's 0.30 s
+tracker delay, 0.36 s compensated latency), the bilinear trace from a file and the 3-D trace
+from a position sensor (no tracker delay; the controller compensates its modelled 0.06 s
+drive delay). The un-modelled 0.08 s extra lag is always there. Prints a Markdown table of
+the residual RMSE per axis (normal zones), control effort and constraint violations.
 Run: .venv/bin/python bench/controllers.py
 """
 
@@ -16,6 +20,12 @@ from control_core.simulation import run_metrics, run_simulation
 from server.profiles import load_profile
 
 CONTROLLERS = ("none", "pid", "pid-ff", "smith-pid", "mpc")
+DIRECT_SOURCE = {"tracker_delay_s": 0.0, "latency_s": 0.06}
+SOURCES = {
+    "paper-sinusoid": ("video", {}),
+    "paper-bilinear": ("file", DIRECT_SOURCE),
+    "paper-sensor-3d": ("sensor", DIRECT_SOURCE),
+}
 
 
 def normal_mask(trajectory) -> np.ndarray:
@@ -31,22 +41,29 @@ def normal_mask(trajectory) -> np.ndarray:
 def main() -> None:
     profile = load_profile()
     print(
-        "| scenario | controller | RMSE per axis, normal zones (mm) | C_ctrl (V) | "
-        "max abs v (mm/s) | violations |"
+        "| scenario (source) | controller | RMSE per axis, normal zones (mm) | C_ctrl (V) "
+        "| max abs v (mm/s) | violations |"
     )
     print("| --- | --- | --- | --- | --- | --- |")
     for scenario in sorted(SCENARIOS):
+        source, changes = SOURCES[scenario]
         trajectory = builtin_scenario(scenario, profile.ts_s)
         mask = normal_mask(trajectory)
+        setup = profile.simulation
+        if "tracker_delay_s" in changes:
+            setup = with_changes(setup, "bench", tracker_delay_s=changes["tracker_delay_s"])
+        latency = changes.get("latency_s", profile.tuning.latency_s)
         for controller in CONTROLLERS:
-            tuning = with_changes(profile.tuning, "bench", controller=controller)
-            run = run_simulation(trajectory, profile, tuning, profile.simulation)
-            metrics = run_metrics(run, mask)
+            tuning = with_changes(profile.tuning, "bench", controller=controller, latency_s=latency)
+            metrics = run_metrics(run_simulation(trajectory, profile, tuning, setup), mask)
             rmse = ", ".join(f"{a} {m['rmse_mm']:.2f}" for a, m in metrics.items())
             c_ctrl = max(m["c_ctrl"] for m in metrics.values())
             vmax = max(m["max_velocity_mm_s"] for m in metrics.values())
             viol = sum(m["constraint_violations"] for m in metrics.values())
-            print(f"| {scenario} | {controller} | {rmse} | {c_ctrl:.3f} | {vmax:.1f} | {viol} |")
+            print(
+                f"| {scenario} ({source}) | {controller} | {rmse} | {c_ctrl:.3f} "
+                f"| {vmax:.1f} | {viol} |"
+            )
 
 
 if __name__ == "__main__":

@@ -171,7 +171,7 @@ class AxisChain:
         violation = not self._interface.rel_min <= drive_rel <= self._interface.rel_max or abs(
             torque
         ) > self._torque.t_max * (1 + self._TORQUE_TOLERANCE)
-        self._pending = np.roll(self._pending, -1)
+        self._pending[:-1] = self._pending[1:]
         self._pending[-1] = u_effective
         self._u_prev = u
         return AxisTick(
@@ -245,7 +245,8 @@ class CouchChain:
         tracker_delay = profile.samples(tuning.latency_s) - profile.samples(
             profile.model.drive_delay_s
         )
-        self._couch_history = np.zeros((tracker_delay + 1, len(axes)))
+        self._couch_history = np.zeros((tracker_delay + 1, len(axes)))  # ring buffer
+        self._newest = 0
         self._fault = False
 
     @property
@@ -269,8 +270,8 @@ class CouchChain:
         enabled : bool
             Compensation requested.
         """
-        self._couch_history = np.roll(self._couch_history, 1, axis=0)
-        self._couch_history[0] = couch_mm
+        self._newest = (self._newest + 1) % len(self._couch_history)
+        self._couch_history[self._newest] = couch_mm
         run = enabled and not self._fault
         ticks = {}
         for i, (axis, chain) in enumerate(self._chains.items()):
@@ -281,7 +282,8 @@ class CouchChain:
         if target_mm is None:
             error = np.full(len(self.axes), np.nan)
         else:
-            error = target_mm + self._couch_history[-1]
+            oldest = (self._newest + 1) % len(self._couch_history)
+            error = target_mm + self._couch_history[oldest]  # couch when the sample was taken
         beam_on = self._gate.step(error)
         return TickOutput(
             axes=ticks,

@@ -13,6 +13,7 @@ import numpy as np
 METRIC_KEYS: tuple[str, ...] = (
     "rmse_mm",
     "mean_mm",
+    "std_mm",
     "p95_mm",
     "max_mm",
     "c_ctrl",
@@ -93,6 +94,9 @@ def axis_metrics(
 
         - ``rmse_mm`` (>= 0): sqrt(mean(error^2)).
         - ``mean_mm``: mean(error), signed.
+        - ``std_mm`` (>= 0): standard deviation of the error, the residual motion about its
+          mean (an extension of the contract: in an ``off`` zone it equals the target's
+          motion while the couch rests wherever it stopped, which ``rmse_mm`` includes).
         - ``p95_mm`` (>= 0): 95th percentile of |error| (linear interpolation between
           order statistics, numpy's default).
         - ``max_mm`` (>= 0): max |error|.
@@ -122,6 +126,7 @@ def axis_metrics(
     return {
         "rmse_mm": _rms(error),
         "mean_mm": float(np.mean(error)),
+        "std_mm": float(np.std(error)),
         "p95_mm": float(np.percentile(abs_error, 95.0)),
         "max_mm": float(np.max(abs_error)),
         "c_ctrl": c_ctrl,

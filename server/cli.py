@@ -38,6 +38,12 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="total latency the controller compensates, s (default: profile)",
     )
+    p.add_argument(
+        "--gating", choices=("current", "predictive"), help="beam gating method (default: profile)"
+    )
+    p.add_argument(
+        "--threshold", type=float, metavar="MM", help="gating threshold, mm (default: profile)"
+    )
     p.add_argument("--horizon", type=float, metavar="S", help="MPC horizon, s (default: profile)")
     p.add_argument("--tracker-delay", type=float, metavar="S", help="simulated tracker delay, s")
     p.add_argument("--drive-delay", type=float, metavar="S", help="simulated drive delay, s")

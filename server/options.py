@@ -16,7 +16,8 @@ class BadOption(ValueError):
 
 
 def tuning_from_args(profile: Profile, args: argparse.Namespace) -> Tuning:
-    """The profile's tuning with --latency, --horizon, --predictor, --controller applied."""
+    """The profile's tuning with --latency, --horizon, --predictor, --controller,
+    --gating and --threshold applied."""
     tuning = profile.tuning
     for option, field in (
         ("latency", "latency_s"),
@@ -27,6 +28,11 @@ def tuning_from_args(profile: Profile, args: argparse.Namespace) -> Tuning:
         value = getattr(args, option)
         if value is not None:
             tuning = with_changes(tuning, f"--{option}", **{field: value})
+    for option, field in (("gating", "method"), ("threshold", "threshold_mm")):
+        value = getattr(args, option)
+        if value is not None:
+            gating = with_changes(tuning.gating, f"--{option}", **{field: value})
+            tuning = with_changes(tuning, f"--{option}", gating=gating.model_dump())
     return tuning
 
 

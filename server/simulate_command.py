@@ -47,6 +47,7 @@ def simulation_result(run: SimulationRun, profile: Profile, tuning: Tuning, wall
 _COLUMNS = (
     ("rmse_mm", "RMSE", "{:6.2f}"),
     ("mean_mm", "mean", "{:6.2f}"),
+    ("std_mm", "std", "{:6.2f}"),
     ("p95_mm", "p95", "{:6.2f}"),
     ("max_mm", "max", "{:6.2f}"),
     ("c_ctrl", "C_ctrl", "{:7.3f}"),

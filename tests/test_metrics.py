@@ -27,6 +27,7 @@ def test_whole_run_by_hand():
     assert list(m) == list(METRIC_KEYS)
     assert m["rmse_mm"] == pytest.approx(math.sqrt(30.0 / 4.0), rel=1e-15)
     assert m["mean_mm"] == pytest.approx(-0.5, rel=1e-15)
+    assert m["std_mm"] == pytest.approx(math.sqrt(30.0 / 4.0 - 0.25), rel=1e-14)
     # |e| sorted 1, 2, 3, 4; rank 0.95 * 3 = 2.85 -> 3 + 0.85 * (4 - 3)
     assert m["p95_mm"] == pytest.approx(3.85, rel=1e-14)
     assert m["max_mm"] == 4.0
