@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from control_core.profile import Profile, Simulation, Tuning, with_changes
+from control_core.profile import M, Profile, Simulation, Tuning, with_changes
 from control_core.signals.csv_trajectory import TrajectoryError, parse_trajectory_csv
 from control_core.signals.scenarios import builtin_scenario
 from control_core.signals.trajectory import Trajectory
@@ -15,40 +15,40 @@ class BadOption(ValueError):
     """An option value argparse accepted but that cannot be used; the message names it."""
 
 
+TUNING_OPTIONS = (
+    ("latency", "latency_s"),
+    ("horizon", "horizon_s"),
+    ("predictor", "predictor"),
+    ("controller", "controller"),
+)
+GATING_OPTIONS = (("gating", "method"), ("threshold", "threshold_mm"))
+SETUP_OPTIONS = (
+    ("plant", "plant"),
+    ("tracker_delay", "tracker_delay_s"),
+    ("drive_delay", "drive_delay_s"),
+    ("extra_lag", "extra_lag_s"),
+)
+
+
+def _override(obj: M, args: argparse.Namespace, options: tuple[tuple[str, str], ...]) -> M:
+    """A validated copy of ``obj`` with each given option's value put in its field."""
+    for option, field in options:
+        value = getattr(args, option)
+        if value is not None:
+            obj = with_changes(obj, f"--{option.replace('_', '-')}", **{field: value})
+    return obj
+
+
 def tuning_from_args(profile: Profile, args: argparse.Namespace) -> Tuning:
-    """The profile's tuning with --latency, --horizon, --predictor, --controller,
-    --gating and --threshold applied."""
-    tuning = profile.tuning
-    for option, field in (
-        ("latency", "latency_s"),
-        ("horizon", "horizon_s"),
-        ("predictor", "predictor"),
-        ("controller", "controller"),
-    ):
-        value = getattr(args, option)
-        if value is not None:
-            tuning = with_changes(tuning, f"--{option}", **{field: value})
-    for option, field in (("gating", "method"), ("threshold", "threshold_mm")):
-        value = getattr(args, option)
-        if value is not None:
-            gating = with_changes(tuning.gating, f"--{option}", **{field: value})
-            tuning = with_changes(tuning, f"--{option}", gating=gating.model_dump())
-    return tuning
+    """The profile's tuning with the tuning and gating options applied."""
+    tuning = _override(profile.tuning, args, TUNING_OPTIONS)
+    gating = _override(tuning.gating, args, GATING_OPTIONS)
+    return with_changes(tuning, "--gating", gating=gating.model_dump())
 
 
 def setup_from_args(profile: Profile, args: argparse.Namespace) -> Simulation:
     """The profile's simulation set-up with --plant and the delay options applied."""
-    setup = profile.simulation
-    for option, field in (
-        ("plant", "plant"),
-        ("tracker_delay", "tracker_delay_s"),
-        ("drive_delay", "drive_delay_s"),
-        ("extra_lag", "extra_lag_s"),
-    ):
-        value = getattr(args, option)
-        if value is not None:
-            setup = with_changes(setup, f"--{option.replace('_', '-')}", **{field: value})
-    return setup
+    return _override(profile.simulation, args, SETUP_OPTIONS)
 
 
 def trajectory_from_args(profile: Profile, args: argparse.Namespace) -> Trajectory:

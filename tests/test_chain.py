@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from variants import noiseless, without_dead_zone_inverse
 
 from control_core.chain import AxisChain, ChainConfigError, CouchChain
 from control_core.controller import ControlOutput
@@ -17,21 +18,9 @@ def profile():
 
 
 def matched(profile):
-    """A profile whose simulated couch is exactly the controller's model: linear plant, no
-    dead-zone inverse, no noise."""
-    comp = with_changes(
-        profile.compensator,
-        "test",
-        small_offset_v=0.0,
-        pos_offset_v=0.0,
-        neg_offset_v=0.0,
-        f_pos=1.0,
-        f_neg=1.0,
-    )
-    pot = with_changes(profile.potentiometer, "test", noise_v=0.0, adc_bits=32)
-    return with_changes(
-        profile, "test", compensator=comp.model_dump(), potentiometer=pot.model_dump()
-    )
+    """A profile whose simulated couch is exactly the controller's model when run with the
+    linear plant: no dead-zone inverse, no noise."""
+    return noiseless(without_dead_zone_inverse(profile))
 
 
 def ramp(profile, speed_mm_s=5.0, duration_s=7.0):
@@ -56,17 +45,18 @@ def test_modelled_latency_is_compensated_exactly(profile):
     assert np.abs(run.error_mm[settled, 0]).max() < 0.02
 
 
-def test_unmodelled_lag_leaves_velocity_times_lag(profile):
+def test_unmodelled_lag_degrades_but_stays_bounded(profile):
+    """The DESIGN pitfall: a drive delay the model lacks (0.08 s) disturbs the feedback loop.
+    On a ramp it shows as an oscillation around the target that must not grow."""
     p = matched(profile)
     setup = with_changes(
         p.simulation, "test", plant="linear", extra_lag_s=0.08, tracker_noise_mm=0.0
     )
-    run = run_simulation(ramp(p), p, p.tuning, setup)
-    settled = run.trajectory.t_s > 5.0
-    # a ramp lags by speed * lag once the feedback has settled; the observer sees the couch,
-    # so feedback removes part of it: the residual lies between 0 and 5 mm/s * 0.08 s
-    residual = np.abs(run.error_mm[settled, 0]).mean()
-    assert 0.05 < residual <= 0.4 + 0.02
+    run = run_simulation(ramp(p, duration_s=9.0), p, p.tuning, setup)
+    t, err = run.trajectory.t_s, np.abs(run.error_mm[:, 0])
+    early, late = err[(t > 4.0) & (t < 6.0)].max(), err[t > 7.0].max()
+    assert 0.1 < early < 5.0 * 0.08 * 1.5  # clearly worse than matched, below 1.5 x v * lag
+    assert late <= early * 1.05  # not growing
 
 
 def test_drive_delay_shorter_than_a_tick_is_refused(profile):

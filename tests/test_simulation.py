@@ -3,6 +3,7 @@ not too easy (the paper measured 0.81-1.03 mm in the normal zones on the real co
 
 import numpy as np
 import pytest
+from variants import without_dead_zone_inverse
 
 from control_core.profile import with_changes
 from control_core.signals.scenarios import builtin_scenario
@@ -26,20 +27,6 @@ def simulate(
     if duration:
         trajectory = trajectory.truncated(duration)
     return run_simulation(trajectory, profile, tuning, setup, seed=seed)
-
-
-def without_dead_zone_inverse(profile):
-    """For a plant without a dead zone there is nothing to invert."""
-    comp = with_changes(
-        profile.compensator,
-        "test",
-        small_offset_v=0.0,
-        pos_offset_v=0.0,
-        neg_offset_v=0.0,
-        f_pos=1.0,
-        f_neg=1.0,
-    )
-    return with_changes(profile, "test", compensator=comp.model_dump())
 
 
 @pytest.fixture(scope="module")
