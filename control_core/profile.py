@@ -195,7 +195,9 @@ class Tuning(_Frozen):
 
     latency_s: float = Field(ge=0, le=1.5)
     horizon_s: float = Field(ge=0.04, le=1.0)
-    predictor: Literal["cv-kalman", "none"] = "cv-kalman"
+    predictor: Literal["none", "cv-kalman", "ridge", "nlms", "wlms", "harmonic", "auto"] = (
+        "cv-kalman"
+    )
     controller: Literal["mpc", "pid", "pid-ff", "smith-pid", "none"] = "mpc"
     axes: dict[Literal["lat", "long", "vert"], AxisTuning]
     gating: Gating
@@ -223,6 +225,7 @@ class Profile(_Frozen):
     observer: Observer
     cv_kalman: CvKalman
     pid: Pid
+    predictors: dict[str, dict[str, float | int | bool | str | list[str]]] = {}
     tuning: Tuning
 
     @model_validator(mode="after")

@@ -1,4 +1,4 @@
-"""Target-motion predictors: CV Kalman (filterpy) and hold."""
+"""Target-motion predictors: CV Kalman (filterpy) and hold, and the registry."""
 
 from __future__ import annotations
 
@@ -10,14 +10,9 @@ import numpy as np
 import pytest
 from filterpy.common import Q_discrete_white_noise
 
-from control_core.predictors import (
-    INITIAL_VELOCITY_STD_MM_S,
-    PREDICTORS,
-    CvKalmanPredictor,
-    HoldPredictor,
-    Predictor,
-    make_predictor,
-)
+from control_core.predictors import PREDICTORS, Predictor, make_predictor
+from control_core.predictors.cv_kalman import INITIAL_VELOCITY_STD_MM_S, CvKalmanPredictor
+from control_core.predictors.hold import HoldPredictor
 from control_core.profile import CvKalman, Profile, parse_profile
 
 TS = 0.02
@@ -216,5 +211,5 @@ def test_make_predictor_uses_profile_values():
 
 
 def test_make_predictor_rejects_unknown_name():
-    with pytest.raises(ValueError, match=r"'ridge'.*cv-kalman, none"):
-        make_predictor("ridge", _profile())
+    with pytest.raises(ValueError, match=r"'fuzzy-logic'.*known: .*cv-kalman"):
+        make_predictor("fuzzy-logic", _profile())

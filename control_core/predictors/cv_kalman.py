@@ -1,26 +1,15 @@
-"""Target-motion predictors, one per axis (paper 2.5).
-
-A predictor is fed one tracker sample per tick (or ``None`` when the tracker lost the
-marker) and forecasts the target position a number of samples after the latest tick. The
-chain negates and shifts these forecasts into the controller's reference.
-
-Every predictor implements :class:`Predictor`; :func:`make_predictor` builds one by name
-from a profile. Units: mm, s; leads are whole samples of the predictor's sample time.
-"""
+"""The paper's constant-velocity Kalman filter predictor (paper 2.5, after Putra et al. 2008)."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
+from control_core.predictors.base import valid_sample
 from control_core.profile import CvKalman, Profile
-
-PREDICTORS: tuple[str, ...] = ("cv-kalman", "none")
 
 INITIAL_VELOCITY_STD_MM_S = 100.0
 """Prior velocity standard deviation (mm/s) at the first sample of a CV filter.
@@ -28,41 +17,6 @@ INITIAL_VELOCITY_STD_MM_S = 100.0
 Far above breathing velocities (tens of mm/s at most), so the first few samples set the
 velocity estimate and the filter reaches its steady state within a few ticks.
 """
-
-
-@runtime_checkable
-class Predictor(Protocol):
-    """One axis of target-motion prediction, stepped once per tick."""
-
-    def update(self, z_mm: float | None) -> None:
-        """Take this tick's tracker sample (mm), or ``None`` when there is none.
-
-        ``None`` (marker loss) predicts through: the state advances by the motion model and
-        is never pulled toward zero.
-        """
-        ...
-
-    def forecast(self, leads: np.ndarray) -> np.ndarray:
-        """Predicted target (mm) ``leads`` samples after the latest tick.
-
-        ``leads`` is an int array, every element >= 0; lead 0 is the current estimate. The
-        result has the shape of ``leads``; it is all zeros before the first valid sample.
-        """
-        ...
-
-    @property
-    def ready(self) -> bool:
-        """True once at least one valid sample has been taken since construction or reset."""
-        ...
-
-    def reset(self) -> None:
-        """Forget every sample, as if newly built."""
-        ...
-
-
-def _valid(z_mm: float | None) -> bool:
-    """A usable tracker sample: present and finite."""
-    return z_mm is not None and math.isfinite(z_mm)
 
 
 class CvKalmanPredictor:
@@ -120,7 +74,7 @@ class CvKalmanPredictor:
         """
         self._innovation_mm = math.nan
         self._mahalanobis = math.nan
-        if not _valid(z_mm):
+        if not valid_sample(z_mm):
             if self._ready:
                 self._kf.predict()
             return
@@ -185,56 +139,6 @@ class CvKalmanPredictor:
         return self._mahalanobis
 
 
-class HoldPredictor:
-    """No prediction ("none"): every lead forecasts the last valid sample (mm)."""
-
-    def __init__(self) -> None:
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the held sample."""
-        self._ready = False
-        self._last_mm = 0.0
-
-    def update(self, z_mm: float | None) -> None:
-        """Hold ``z_mm`` (mm) if it is a valid sample; keep the previous one otherwise."""
-        if _valid(z_mm):
-            self._last_mm = float(z_mm)
-            self._ready = True
-
-    def forecast(self, leads: np.ndarray) -> np.ndarray:
-        """The held sample (mm) for every lead; zeros before the first sample."""
-        return np.full(np.shape(leads), self._last_mm)
-
-    @property
-    def ready(self) -> bool:
-        """True once a valid sample is held."""
-        return self._ready
-
-
-_BUILDERS: dict[str, Callable[[Profile], Predictor]] = {
-    "cv-kalman": lambda profile: CvKalmanPredictor(profile.cv_kalman, profile.ts_s),
-    "none": lambda profile: HoldPredictor(),
-}
-
-
-def make_predictor(name: str, profile: Profile) -> Predictor:
-    """Build the predictor called ``name`` (one of :data:`PREDICTORS`) for one axis.
-
-    Parameters
-    ----------
-    name : str
-        ``"cv-kalman"`` or ``"none"``.
-    profile : Profile
-        Supplies the sample time and the CV Kalman parameters.
-
-    Raises
-    ------
-    ValueError
-        Naming the unknown predictor and the known ones.
-    """
-    try:
-        build = _BUILDERS[name]
-    except KeyError:
-        raise ValueError(f"unknown predictor {name!r}; known: {', '.join(PREDICTORS)}") from None
-    return build(profile)
+def build(profile: Profile) -> CvKalmanPredictor:
+    """The profile's CV Kalman predictor for one axis."""
+    return CvKalmanPredictor(profile.cv_kalman, profile.ts_s)

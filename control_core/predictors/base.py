@@ -1,0 +1,88 @@
+"""What every target-motion predictor implements, and how its parameters are read.
+
+A predictor is fed one tracker sample per tick (or ``None`` when the tracker lost the
+marker) and forecasts the target position a number of samples after the latest tick. The
+chain negates and shifts these forecasts into the controller's reference. Units: mm, s;
+leads are whole samples of the loop's sample time.
+
+Parameters of a predictor live in a frozen dataclass with defaults in its own module; a
+profile may override them in a ``[predictors.<name>]`` table, read by
+:func:`params_from_profile`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Protocol, TypeVar, runtime_checkable
+
+import numpy as np
+
+from control_core.profile import Profile, ProfileError
+
+P = TypeVar("P")
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """One axis of target-motion prediction, stepped once per tick."""
+
+    def update(self, z_mm: float | None) -> None:
+        """Take this tick's tracker sample (mm), or ``None`` when there is none.
+
+        ``None`` (marker loss) predicts through: the state advances by the motion model and
+        is never pulled toward zero.
+        """
+        ...
+
+    def forecast(self, leads: np.ndarray) -> np.ndarray:
+        """Predicted target (mm) ``leads`` samples after the latest tick.
+
+        ``leads`` is an int array, every element >= 0; lead 0 is the current estimate. The
+        result has the shape of ``leads``; it is all zeros before the first valid sample.
+        """
+        ...
+
+    @property
+    def ready(self) -> bool:
+        """True once at least one valid sample has been taken since construction or reset."""
+        ...
+
+    def reset(self) -> None:
+        """Forget every sample, as if newly built."""
+        ...
+
+
+def valid_sample(z_mm: float | None) -> bool:
+    """A usable tracker sample: present and finite."""
+    return z_mm is not None and math.isfinite(z_mm)
+
+
+def params_from_profile(cls: type[P], profile: Profile, name: str) -> P:
+    """Build the parameter dataclass ``cls`` of predictor ``name`` from its defaults and the
+    profile's ``[predictors.<name>]`` overrides.
+
+    The dataclass checks its own ranges in ``__post_init__`` (raising ValueError).
+
+    Raises
+    ------
+    ProfileError
+        Naming ``predictors.<name>.<key>`` for an unknown key, a value of the wrong type or
+        one out of range.
+    """
+    overrides: dict[str, Any] = dict(profile.predictors.get(name, {}))
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    where = f"profile {profile.name}: predictors.{name}"
+    for key, value in overrides.items():
+        if key not in fields:
+            raise ProfileError(f"{where}.{key}: unknown parameter (known: {', '.join(fields)})")
+        default = fields[key].default
+        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            overrides[key] = float(value)
+        elif default is not dataclasses.MISSING and type(value) is not type(default):
+            raise ProfileError(f"{where}.{key}: expected {type(default).__name__}, "
+                               f"got {value!r}")
+    try:
+        return cls(**overrides)
+    except ValueError as exc:
+        raise ProfileError(f"{where}: {exc}") from None

@@ -1,0 +1,89 @@
+"""A predictor's online estimate of its own prediction error.
+
+:class:`ScoredPredictor` wraps any predictor: each tick it remembers the forecast made for
+``score_lead`` samples ahead and, when the sample for that tick arrives, folds the
+difference into an exponentially weighted RMS error. It also keeps the RMS motion of the
+target about its running mean, the motion that compensation removes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control_core.predictors.base import Predictor, valid_sample
+
+
+class ScoredPredictor:
+    """A predictor plus its running error at one lead.
+
+    Parameters
+    ----------
+    predictor : Predictor
+    score_lead : int >= 1
+        Lead (samples) whose error is tracked: the latency the controller compensates.
+    ts_s : float > 0
+        Sample time (s).
+    time_constant_s : float > 0
+        Memory of the running averages (s).
+    """
+
+    def __init__(self, predictor: Predictor, score_lead: int, ts_s: float,
+                 time_constant_s: float = 10.0) -> None:
+        if score_lead < 1:
+            raise ValueError(f"score_lead must be >= 1, got {score_lead}")
+        self.predictor = predictor
+        self.score_lead = score_lead
+        self._alpha = min(1.0, ts_s / time_constant_s)
+        self._lead = np.array([score_lead])
+        self.reset_scores()
+
+    def reset_scores(self) -> None:
+        """Forget the running error and motion."""
+        self._pending = np.full(self.score_lead, np.nan)  # forecasts for the coming ticks
+        self._slot = 0
+        self._mean_square_error = math.nan
+        self._mean = math.nan
+        self._mean_square_motion = math.nan
+
+    def reset(self) -> None:
+        """Reset the predictor and its scores."""
+        self.predictor.reset()
+        self.reset_scores()
+
+    def update(self, z_mm: float | None) -> None:
+        """Score the forecast that was made for this tick, then feed the predictor."""
+        due = self._pending[self._slot]
+        if valid_sample(z_mm):
+            z = float(z_mm)
+            if not math.isnan(due):
+                self._mean_square_error = self._average(self._mean_square_error, (z - due) ** 2)
+            self._mean = self._average(self._mean, z)
+            self._mean_square_motion = self._average(self._mean_square_motion,
+                                                     (z - self._mean) ** 2)
+        self.predictor.update(z_mm)
+        ahead = self.predictor.forecast(self._lead)[0] if self.predictor.ready else math.nan
+        self._pending[self._slot] = ahead
+        self._slot = (self._slot + 1) % self.score_lead
+
+    def _average(self, old: float, new: float) -> float:
+        return new if math.isnan(old) else old + self._alpha * (new - old)
+
+    def forecast(self, leads: np.ndarray) -> np.ndarray:
+        """The wrapped predictor's forecast (mm)."""
+        return self.predictor.forecast(leads)
+
+    @property
+    def ready(self) -> bool:
+        return self.predictor.ready
+
+    @property
+    def error_mm(self) -> float:
+        """Running RMS error of the forecast at ``score_lead`` (mm); NaN until scored."""
+        return math.sqrt(self._mean_square_error)
+
+    @property
+    def motion_mm(self) -> float:
+        """Running RMS of the target about its running mean (mm); NaN before any sample."""
+        return math.sqrt(self._mean_square_motion)
