@@ -18,6 +18,7 @@ the real-time server, with the same code path.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,8 +30,10 @@ from control_core.gating import BeamGate
 from control_core.linear_model import DiscreteAxisModel, from_profile
 from control_core.mpc import MpcController, MpcParams
 from control_core.observer import CouchObserver
-from control_core.predictors import Predictor, make_predictor
+from control_core.predictors import make_predictor
+from control_core.predictors.scoring import ScoredPredictor
 from control_core.profile import AXES, Profile, Tuning
+from control_core.reliability import ReliabilityParams, ReliabilityRule
 
 
 class ChainConfigError(ValueError):
@@ -59,6 +62,13 @@ class AxisTick:
         The applied command breaks a velocity or torque constraint.
     solver_ok, fallback, exhausted : bool
         Controller status (see ``ControlOutput``).
+    compensating : bool
+        The controller drove this axis this tick (else the command ramps to rest).
+    prediction_ok : bool
+        The reliability rule allows compensation (see ``control_core.reliability``).
+    predictor_error_mm, target_motion_mm : float
+        Running RMS prediction error at the compensated latency, and running RMS target
+        motion (mm; NaN until known).
     """
 
     u_v: float
@@ -70,6 +80,10 @@ class AxisTick:
     solver_ok: bool
     fallback: bool
     exhausted: bool
+    compensating: bool
+    prediction_ok: bool
+    predictor_error_mm: float
+    target_motion_mm: float
 
 
 def make_controller(
@@ -109,7 +123,11 @@ class AxisChain:
             )
         self._leads = np.arange(latency + 1, latency + horizon + 1)
         self._lead_now = np.array([latency - self._delay])
-        self._predictor: Predictor = make_predictor(tuning.predictor, profile)
+        self._predictor = ScoredPredictor(
+            make_predictor(tuning.predictor, profile), score_lead=latency, ts_s=ts
+        )
+        self._reliability = ReliabilityRule(ReliabilityParams(), ts)
+        self._ramp_v = profile.interface.max_acceleration_mm_s2 * ts / profile.model.gain_mm_s_per_v
         self._observer = CouchObserver(self._model, profile.observer)
         self._controller = make_controller(profile, tuning, axis, self._model)
         self._compensator = DeadZoneInverse(profile.compensator)
@@ -145,7 +163,8 @@ class AxisChain:
         reference = -self._predictor.forecast(self._leads)
         predicted_now = float(self._predictor.forecast(self._lead_now)[0])
 
-        compensating = enabled and self._last_sample is not None
+        prediction_ok = self._reliability.step(self._predictor.error_mm, self._predictor.motion_mm)
+        compensating = enabled and prediction_ok and self._last_sample is not None
         if compensating and not self._was_compensating:
             self._controller.reset()
         self._was_compensating = compensating
@@ -163,7 +182,7 @@ class AxisChain:
             )
             u, solver_ok, fallback, exhausted = out.u_v, out.solver_ok, out.fallback, out.exhausted
         else:
-            u, solver_ok, fallback, exhausted = 0.0, True, False, False
+            u, solver_ok, fallback, exhausted = self._toward_rest(), True, False, False
 
         drive_rel = self._limit(self._compensator.apply(u), measured_mm)
         u_effective = u if drive_rel != 0.0 else 0.0
@@ -184,7 +203,16 @@ class AxisChain:
             solver_ok=solver_ok,
             fallback=fallback,
             exhausted=exhausted,
+            compensating=compensating,
+            prediction_ok=prediction_ok,
+            predictor_error_mm=self._predictor.error_mm,
+            target_motion_mm=self._predictor.motion_mm,
         )
+
+    def _toward_rest(self) -> float:
+        """The last command moved toward 0 V by at most the acceleration limit."""
+        u = self._u_prev
+        return u - math.copysign(min(abs(u), self._ramp_v), u)
 
     def _limit(self, drive_rel: float, measured_mm: float) -> float:
         """Range of motion first (no request further out past a range end), then the
@@ -215,7 +243,10 @@ class TickOutput:
     beam_on : bool
         Gating allows the beam.
     compensating : bool
-        Every axis is compensating (enabled, target seen at least once, solver usable).
+        At least one axis is driven by its controller this tick.
+    prediction_ok : bool
+        The reliability rule allows every axis (False: some axis ramps to rest because its
+        prediction is worse than standing still).
     error_estimate_mm : dict of str to float
         Residual error as the system measures it: the latest tracker sample plus the couch
         position at the time of that sample (NaN while the marker is lost).
@@ -224,6 +255,7 @@ class TickOutput:
     axes: dict[str, AxisTick]
     beam_on: bool
     compensating: bool
+    prediction_ok: bool
     error_estimate_mm: dict[str, float]
 
 
@@ -288,6 +320,7 @@ class CouchChain:
         return TickOutput(
             axes=ticks,
             beam_on=beam_on,
-            compensating=run and not self._fault,
+            compensating=any(t.compensating for t in ticks.values()),
+            prediction_ok=all(t.prediction_ok for t in ticks.values()),
             error_estimate_mm=dict(zip(self.axes, error.tolist(), strict=True)),
         )

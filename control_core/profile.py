@@ -34,6 +34,7 @@ class Interface(_Frozen):
     v_max: float
     v_zero: float
     max_velocity_mm_s: float = Field(gt=0, le=100)
+    max_acceleration_mm_s2: float = Field(gt=0, le=2000)
 
     @model_validator(mode="after")
     def _ordered(self) -> Interface:

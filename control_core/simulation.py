@@ -39,7 +39,7 @@ class SimulationRun:
     velocity_mm_s : ndarray (n, m)
         True couch velocity.
     violation : ndarray of bool (n, m)
-    beam_on, compensating, target_seen : ndarray of bool (n,)
+    beam_on, compensating, target_seen, prediction_ok : ndarray of bool (n,)
     """
 
     trajectory: Trajectory
@@ -58,6 +58,7 @@ class SimulationRun:
     beam_on: np.ndarray
     compensating: np.ndarray
     target_seen: np.ndarray
+    prediction_ok: np.ndarray
     solver_failures: int = field(default=0)
 
 
@@ -100,6 +101,7 @@ def run_simulation(
     beam_on = np.zeros(n, dtype=bool)
     compensating = np.zeros(n, dtype=bool)
     seen = np.zeros(n, dtype=bool)
+    prediction_ok = np.zeros(n, dtype=bool)
     failures = 0
     measured = np.array([p.read() for p in plants])
     for k in range(n):
@@ -120,6 +122,7 @@ def run_simulation(
             failures += not tick.solver_ok
         rec["drive"][k] = drive
         beam_on[k], compensating[k], seen[k] = out.beam_on, out.compensating, visible
+        prediction_ok[k] = out.prediction_ok
         in_flight.append(drive)
         acting = in_flight.pop(0)
         measured = np.array([p.step(float(v)) for p, v in zip(plants, acting, strict=True)])
@@ -141,6 +144,7 @@ def run_simulation(
         beam_on=beam_on,
         compensating=compensating,
         target_seen=seen,
+        prediction_ok=prediction_ok,
         solver_failures=failures,
     )
 

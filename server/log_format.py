@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from control_core.profile import AXES
 
-TICK_FIELDS: tuple[str, ...] = ("t", "beam_on", "compensating", "target_seen")
-"""Per-tick columns: time (s), beam permit (0/1), compensating (0/1), marker seen (0/1)."""
+TICK_FIELDS: tuple[str, ...] = ("t", "beam_on", "compensating", "target_seen", "prediction_ok")
+"""Per-tick columns: time (s), beam permit (0/1), compensating (0/1), marker seen (0/1),
+prediction reliable on every axis (0/1; see ``control_core.reliability``)."""
 
 AXIS_FIELDS: tuple[str, ...] = (
     "target_mm",

@@ -30,7 +30,13 @@ def log_table(run: SimulationRun) -> np.ndarray:
         "measured_mm": run.measured_mm,
         "reference_mm": run.reference_mm,
     }
-    columns = [run.trajectory.t_s, run.beam_on, run.compensating, run.target_seen]
+    columns = [
+        run.trajectory.t_s,
+        run.beam_on,
+        run.compensating,
+        run.target_seen,
+        run.prediction_ok,
+    ]
     for axis in AXES:
         for field in AXIS_FIELDS:
             if axis in run.axes:

@@ -9,7 +9,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from control_core.profile import Profile, Tuning
+from control_core.profile import PLANT_MODELS, Profile, Tuning
+from control_core.signals.scenarios import SCENARIOS
 from control_core.simulation import (
     SimulationRun,
     gating_of,
@@ -18,7 +19,48 @@ from control_core.simulation import (
     zone_metrics,
 )
 from server.options import BadOption, setup_from_args, trajectory_from_args, tuning_from_args
-from server.profiles import load_profile
+from server.profiles import DEFAULT_PROFILE, load_profile
+
+
+def add_simulate_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``simulate`` sub-command's options."""
+    p = sub.add_parser(
+        "simulate",
+        help="run the compensation chain offline against a simulated couch",
+        description="Closed-loop simulation of the compensation chain.",
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--scenario", choices=sorted(SCENARIOS), help="a built-in scenario")
+    src.add_argument("--trajectory", metavar="CSV", help="a trajectory CSV (t,lat,long,vert,valid)")
+    p.add_argument("--profile", default=DEFAULT_PROFILE, help="profile name or TOML path")
+    p.add_argument("--plant", choices=PLANT_MODELS, help="simulated couch model (default: profile)")
+    p.add_argument("--predictor", help="motion predictor (default: profile tuning)")
+    p.add_argument("--controller", help="mpc, pid, pid-ff, smith-pid or none (default: profile)")
+    p.add_argument(
+        "--latency",
+        type=float,
+        metavar="S",
+        help="total latency the controller compensates, s (default: profile)",
+    )
+    p.add_argument(
+        "--gating", choices=("current", "predictive"), help="beam gating method (default: profile)"
+    )
+    p.add_argument(
+        "--threshold", type=float, metavar="MM", help="gating threshold, mm (default: profile)"
+    )
+    p.add_argument("--horizon", type=float, metavar="S", help="MPC horizon, s (default: profile)")
+    p.add_argument("--tracker-delay", type=float, metavar="S", help="simulated tracker delay, s")
+    p.add_argument("--drive-delay", type=float, metavar="S", help="simulated drive delay, s")
+    p.add_argument(
+        "--extra-lag",
+        type=float,
+        metavar="S",
+        help="simulated un-modelled extra lag, s (paper: 0.08)",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="simulate only the first S seconds")
+    p.add_argument("--seed", type=int, default=0, help="seed of the scenario and noise (default 0)")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--out", metavar="DIR", help="write log.csv, result.json and PNG plots here")
 
 
 def simulation_result(run: SimulationRun, profile: Profile, tuning: Tuning, wall_s: float) -> dict:

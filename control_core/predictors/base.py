@@ -80,8 +80,7 @@ def params_from_profile(cls: type[P], profile: Profile, name: str) -> P:
         if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
             overrides[key] = float(value)
         elif default is not dataclasses.MISSING and type(value) is not type(default):
-            raise ProfileError(f"{where}.{key}: expected {type(default).__name__}, "
-                               f"got {value!r}")
+            raise ProfileError(f"{where}.{key}: expected {type(default).__name__}, got {value!r}")
     try:
         return cls(**overrides)
     except ValueError as exc:

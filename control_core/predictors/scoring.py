@@ -29,8 +29,9 @@ class ScoredPredictor:
         Memory of the running averages (s).
     """
 
-    def __init__(self, predictor: Predictor, score_lead: int, ts_s: float,
-                 time_constant_s: float = 10.0) -> None:
+    def __init__(
+        self, predictor: Predictor, score_lead: int, ts_s: float, time_constant_s: float = 10.0
+    ) -> None:
         if score_lead < 1:
             raise ValueError(f"score_lead must be >= 1, got {score_lead}")
         self.predictor = predictor
@@ -60,8 +61,9 @@ class ScoredPredictor:
             if not math.isnan(due):
                 self._mean_square_error = self._average(self._mean_square_error, (z - due) ** 2)
             self._mean = self._average(self._mean, z)
-            self._mean_square_motion = self._average(self._mean_square_motion,
-                                                     (z - self._mean) ** 2)
+            self._mean_square_motion = self._average(
+                self._mean_square_motion, (z - self._mean) ** 2
+            )
         self.predictor.update(z_mm)
         ahead = self.predictor.forecast(self._lead)[0] if self.predictor.ready else math.nan
         self._pending[self._slot] = ahead
