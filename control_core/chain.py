@@ -27,13 +27,15 @@ from control_core.baselines import make_baseline
 from control_core.compensator import DeadZoneInverse
 from control_core.controller import ControlInput, Controller
 from control_core.gating import BeamGate
+from control_core.latency import LatencyEstimate, LatencyEstimator, LatencyParams
 from control_core.linear_model import DiscreteAxisModel, from_profile
 from control_core.mpc import MpcController, MpcParams
 from control_core.observer import CouchObserver
 from control_core.predictors import make_predictor
 from control_core.predictors.scoring import ScoredPredictor
-from control_core.profile import AXES, Profile, Tuning
+from control_core.profile import AXES, Profile, Tuning, with_changes
 from control_core.reliability import ReliabilityParams, ReliabilityRule
+from control_core.retiming import DelayRetimer, RetimingParams
 
 
 class ChainConfigError(ValueError):
@@ -86,6 +88,32 @@ class AxisTick:
     target_motion_mm: float
 
 
+def timing(profile: Profile, tuning: Tuning) -> tuple[int, int]:
+    """(tracker delay, modelled drive delay) in samples that the chain starts with.
+
+    With a fixed ``latency_s`` the tracker delay is what the latency leaves beyond the
+    modelled drive delay; with ``"auto"`` it is the profile's ``model.tracker_delay_s`` (it
+    cannot be observed from inside the loop) and the drive delay is re-estimated online.
+
+    Raises
+    ------
+    ChainConfigError
+        If the drive delay is under one sample or the latency is shorter than it.
+    """
+    delay = profile.samples(profile.model.drive_delay_s)
+    if delay < 1:
+        raise ChainConfigError("model.drive_delay_s must be at least one sample (ts_s)")
+    if tuning.latency_s == "auto":
+        return profile.samples(profile.model.tracker_delay_s), delay
+    latency = profile.samples(tuning.latency_s)
+    if latency < delay:
+        raise ChainConfigError(
+            f"latency_s ({tuning.latency_s} s) is shorter than the modelled drive delay "
+            f"({profile.model.drive_delay_s} s)"
+        )
+    return latency - delay, delay
+
+
 def make_controller(
     profile: Profile, tuning: Tuning, axis: str, model: DiscreteAxisModel
 ) -> Controller:
@@ -110,21 +138,14 @@ class AxisChain:
 
     def __init__(self, profile: Profile, tuning: Tuning, axis: str) -> None:
         ts = profile.ts_s
+        self._profile, self._tuning, self._axis = profile, tuning, axis
         self._model = from_profile(profile.model, ts)
-        self._delay = profile.samples(profile.model.drive_delay_s)
-        if self._delay < 1:
-            raise ChainConfigError("model.drive_delay_s must be at least one sample (ts_s)")
-        latency = profile.samples(tuning.latency_s)
-        horizon = profile.samples(tuning.horizon_s)
-        if latency < self._delay:
-            raise ChainConfigError(
-                f"latency_s ({tuning.latency_s} s) is shorter than the modelled drive delay "
-                f"({profile.model.drive_delay_s} s)"
-            )
-        self._leads = np.arange(latency + 1, latency + horizon + 1)
-        self._lead_now = np.array([latency - self._delay])
+        tracker, self._delay = timing(profile, tuning)
+        self._tracker_delay = tracker
+        self._horizon = profile.samples(tuning.horizon_s)
+        self._set_leads()
         self._predictor = ScoredPredictor(
-            make_predictor(tuning.predictor, profile), score_lead=latency, ts_s=ts
+            make_predictor(tuning.predictor, profile), score_lead=tracker + self._delay, ts_s=ts
         )
         self._reliability = ReliabilityRule(ReliabilityParams(), ts)
         self._ramp_v = profile.interface.max_acceleration_mm_s2 * ts / profile.model.gain_mm_s_per_v
@@ -134,10 +155,41 @@ class AxisChain:
         self._interface = profile.interface
         self._range = profile.axes[axis].range_mm
         self._torque = profile.torque
-        self._pending = np.zeros(self._delay)
+        self._latency = LatencyEstimator(LatencyParams(), self._model, self._delay, tracker, ts)
+        self._retimer = (
+            DelayRetimer(RetimingParams(), self._delay, ts) if tuning.latency_s == "auto" else None
+        )
+        longest = self._retimer.longest if self._retimer else self._delay
+        self._sent = np.zeros(longest)  # commands sent, oldest first; the last d are pending
         self._u_prev = 0.0
         self._last_sample: float | None = None
         self._was_compensating = False
+
+    def _set_leads(self) -> None:
+        """Predictor leads for the current modelled drive delay."""
+        latency = self._tracker_delay + self._delay
+        self._leads = np.arange(latency + 1, latency + self._horizon + 1)
+        self._lead_now = np.array([self._tracker_delay])
+
+    def _retime(self, delay: int) -> None:
+        """Model a new drive delay: new controller, new leads (at a tick boundary)."""
+        ts = self._profile.ts_s
+        model = with_changes(self._profile.model, "latency auto", drive_delay_s=delay * ts)
+        profile = with_changes(self._profile, "latency auto", model=model.model_dump())
+        self._delay = delay
+        self._controller = make_controller(profile, self._tuning, self._axis, self._model)
+        self._set_leads()
+        self._was_compensating = False
+
+    @property
+    def latency_estimate(self) -> LatencyEstimate:
+        """The online latency estimate of this axis."""
+        return self._latency.estimate
+
+    @property
+    def latency_s(self) -> float:
+        """Total latency compensated now (s): tracker delay + modelled drive delay."""
+        return (self._tracker_delay + self._delay) * self._profile.ts_s
 
     @property
     def delay_samples(self) -> int:
@@ -159,7 +211,8 @@ class AxisChain:
         self._predictor.update(sample_mm)
         if sample_mm is not None:
             self._last_sample = sample_mm
-        position, velocity = self._observer.update(measured_mm, float(self._pending[0]))
+        pending = self._sent[len(self._sent) - self._delay :]
+        position, velocity = self._observer.update(measured_mm, float(pending[0]))
         reference = -self._predictor.forecast(self._leads)
         predicted_now = float(self._predictor.forecast(self._lead_now)[0])
 
@@ -174,7 +227,7 @@ class AxisChain:
                     position_mm=position,
                     velocity_mm_s=velocity,
                     measured_mm=measured_mm,
-                    pending_v=self._pending,
+                    pending_v=pending,
                     u_prev_v=self._u_prev,
                     reference_mm=reference,
                     reference_measured_mm=-self._last_sample,
@@ -186,13 +239,16 @@ class AxisChain:
 
         drive_rel = self._limit(self._compensator.apply(u), measured_mm)
         u_effective = u if drive_rel != 0.0 else 0.0
-        torque = self._torque_of(u_effective, position, velocity)
+        torque = self._torque_of(u_effective, position, velocity, pending)
         violation = not self._interface.rel_min <= drive_rel <= self._interface.rel_max or abs(
             torque
         ) > self._torque.t_max * (1 + self._TORQUE_TOLERANCE)
-        self._pending[:-1] = self._pending[1:]
-        self._pending[-1] = u_effective
+        self._sent[:-1] = self._sent[1:]
+        self._sent[-1] = u_effective
         self._u_prev = u
+        self._latency.update(u_effective, measured_mm, sample_mm)
+        if self._retimer is not None and self._retimer.step(self._latency.estimate):
+            self._retime(self._retimer.delay)
         return AxisTick(
             u_v=u,
             drive_v=self._interface.v_zero + drive_rel,
@@ -222,13 +278,13 @@ class AxisChain:
             return 0.0
         return min(max(drive_rel, self._interface.rel_min), self._interface.rel_max)
 
-    def _torque_of(self, u: float, position: float, velocity: float) -> float:
+    def _torque_of(self, u: float, position: float, velocity: float, pending: np.ndarray) -> float:
         """Torque-constraint value of command u, with the velocity predicted (through the
         pending commands) for the tick at which u starts to act."""
         a, b = self._model.a, self._model.b
         y, v = position, velocity
-        for pending in self._pending:
-            y, v = a[0, 0] * y + a[0, 1] * v + b[0] * pending, a[1, 1] * v + b[1] * pending
+        for u_sent in pending:
+            y, v = a[0, 0] * y + a[0, 1] * v + b[0] * u_sent, a[1, 1] * v + b[1] * u_sent
         t = self._torque
         return t.theta1 * (t.theta2 * u - t.theta3 * v)
 
@@ -274,12 +330,14 @@ class CouchChain:
         self.profile, self.tuning, self.axes = profile, tuning, axes
         self._chains = {axis: AxisChain(profile, tuning, axis) for axis in axes}
         self._gate = BeamGate(tuning.gating, profile.ts_s)
-        tracker_delay = profile.samples(tuning.latency_s) - profile.samples(
-            profile.model.drive_delay_s
-        )
+        tracker_delay, _ = timing(profile, tuning)
         self._couch_history = np.zeros((tracker_delay + 1, len(axes)))  # ring buffer
         self._newest = 0
         self._fault = False
+
+    def latency(self) -> dict[str, tuple[float, LatencyEstimate]]:
+        """Per axis: the latency compensated now (s) and the online estimate."""
+        return {axis: (c.latency_s, c.latency_estimate) for axis, c in self._chains.items()}
 
     @property
     def faulted(self) -> bool:

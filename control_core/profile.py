@@ -9,7 +9,7 @@ Units: mm, s, V. Voltages in ``plant``, ``compensator``, ``model`` and ``tuning`
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -120,11 +120,13 @@ class Simulation(_Frozen):
 
 
 class Model(_Frozen):
-    """The controller's linear model: velocity lag plus integrator, and its drive delay."""
+    """The controller's linear model: velocity lag plus integrator, its drive delay, and the
+    tracker delay it assumes when ``tuning.latency_s`` is ``"auto"``."""
 
     gain_mm_s_per_v: float = Field(gt=0)
     time_constant_s: float = Field(gt=0, le=2)
     drive_delay_s: float = Field(ge=0, le=1)
+    tracker_delay_s: float = Field(ge=0, le=2)
 
 
 class Torque(_Frozen):
@@ -194,7 +196,7 @@ class Gating(_Frozen):
 class Tuning(_Frozen):
     """What a physicist tunes; one frozen object swapped in at a tick boundary."""
 
-    latency_s: float = Field(ge=0, le=1.5)
+    latency_s: Annotated[float, Field(ge=0, le=1.5)] | Literal["auto"]
     horizon_s: float = Field(ge=0.04, le=1.0)
     predictor: Literal["none", "cv-kalman", "ridge", "nlms", "wlms", "harmonic", "auto"] = (
         "cv-kalman"

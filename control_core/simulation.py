@@ -14,6 +14,7 @@ import numpy as np
 
 from control_core.chain import CouchChain
 from control_core.gating import GatingSummary, summarize_gating
+from control_core.latency import LatencyEstimate
 from control_core.metrics import axis_metrics
 from control_core.plants import make_couch_model
 from control_core.profile import AXES, Profile, Simulation, Tuning
@@ -40,6 +41,8 @@ class SimulationRun:
         True couch velocity.
     violation : ndarray of bool (n, m)
     beam_on, compensating, target_seen, prediction_ok : ndarray of bool (n,)
+    latency : dict
+        Per axis at the end of the run: (latency compensated, s; online estimate).
     """
 
     trajectory: Trajectory
@@ -59,6 +62,7 @@ class SimulationRun:
     compensating: np.ndarray
     target_seen: np.ndarray
     prediction_ok: np.ndarray
+    latency: dict[str, tuple[float, LatencyEstimate]] = field(default_factory=dict)
     solver_failures: int = field(default=0)
 
 
@@ -145,6 +149,7 @@ def run_simulation(
         compensating=compensating,
         target_seen=seen,
         prediction_ok=prediction_ok,
+        latency=chain.latency(),
         solver_failures=failures,
     )
 

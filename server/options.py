@@ -15,6 +15,16 @@ class BadOption(ValueError):
     """An option value argparse accepted but that cannot be used; the message names it."""
 
 
+def latency_value(text: str) -> float | str:
+    """``--latency``: seconds, or ``auto`` (estimated online)."""
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds or 'auto', not {text!r}") from None
+
+
 TUNING_OPTIONS = (
     ("latency", "latency_s"),
     ("horizon", "horizon_s"),

@@ -18,7 +18,13 @@ from control_core.simulation import (
     run_simulation,
     zone_metrics,
 )
-from server.options import BadOption, setup_from_args, trajectory_from_args, tuning_from_args
+from server.options import (
+    BadOption,
+    latency_value,
+    setup_from_args,
+    trajectory_from_args,
+    tuning_from_args,
+)
 from server.profiles import DEFAULT_PROFILE, load_profile
 
 
@@ -38,9 +44,9 @@ def add_simulate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", help="mpc, pid, pid-ff, smith-pid or none (default: profile)")
     p.add_argument(
         "--latency",
-        type=float,
-        metavar="S",
-        help="total latency the controller compensates, s (default: profile)",
+        type=latency_value,
+        metavar="S|auto",
+        help="total latency the controller compensates, s, or auto (default: profile)",
     )
     p.add_argument(
         "--gating", choices=("current", "predictive"), help="beam gating method (default: profile)"
@@ -83,6 +89,13 @@ def simulation_result(run: SimulationRun, profile: Profile, tuning: Tuning, wall
         "gating": asdict(gating_of(run, tuning))
         | {"method": tuning.gating.method, "threshold_mm": tuning.gating.threshold_mm},
         "solver_failures": run.solver_failures,
+        "latency": {
+            "mode": "auto" if tuning.latency_s == "auto" else "fixed",
+            "axes": {
+                axis: {"compensated_s": compensated, **asdict(estimate)}
+                for axis, (compensated, estimate) in run.latency.items()
+            },
+        },
     }
 
 
@@ -99,12 +112,16 @@ _COLUMNS = (
 )
 
 
+def _seconds(value: float | str) -> str:
+    return value if isinstance(value, str) else f"{value:.2f} s"
+
+
 def format_table(result: dict) -> str:
     """A readable report: the run's settings, per-zone and whole-run metrics, gating."""
     head = (
         f"{result['scenario']} | profile {result['profile']} | plant {result['plant']} | "
         f"predictor {result['predictor']} | controller {result['controller']} | "
-        f"latency {result['latency_s']:.2f} s (simulated {result['simulated_latency_s']:.2f} s)"
+        f"latency {_seconds(result['latency_s'])} (simulated {result['simulated_latency_s']:.2f} s)"
     )
     lines = [
         head,
@@ -128,6 +145,16 @@ def format_table(result: dict) -> str:
         f"{100 * g['duty_cycle']:.1f} % of the time, {g['switch_count']} switches, "
         f"{g['short_on_periods']} short beam-on periods of {g['beam_on_periods']}",
     ]
+    lines.append(f"Latency ({result['latency']['mode']}), at the end of the run:")
+    for axis, lat in result["latency"]["axes"].items():
+        est = "not enough motion to estimate"
+        if lat["drive_delay_s"] is not None:
+            est = (
+                f"estimated total {lat['total_latency_s']:.3f} s = drive "
+                f"{lat['drive_delay_s']:.3f} s (un-modelled {lat['unmodelled_lag_s']:+.3f} s)"
+                f" + assumed tracker, confidence {lat['confidence']:.2f}"
+            )
+        lines.append(f"  {axis:<5} compensated {lat['compensated_s']:.2f} s; {est}")
     if result["solver_failures"]:
         lines.append(f"Solver failures: {result['solver_failures']} ticks (fallback used)")
     return "\n".join(lines)

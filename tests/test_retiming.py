@@ -1,0 +1,75 @@
+"""latency_s = "auto": the retiming rule, and the closed loop finding the paper's 0.08 s."""
+
+import pytest
+
+from control_core.latency import LatencyEstimate
+from control_core.profile import with_changes
+from control_core.retiming import DelayRetimer, RetimingParams
+from control_core.signals.scenarios import builtin_scenario
+from control_core.simulation import run_simulation
+from server.profiles import load_profile
+
+TS = 0.02
+
+
+def confident(delay_s, confidence=0.95):
+    return LatencyEstimate(drive_delay_s=delay_s, confidence=confidence)
+
+
+def test_moves_one_sample_after_the_hold_time():
+    r = DelayRetimer(RetimingParams(hold_s=1.0), modelled_delay=3, ts_s=TS)
+    changes = [r.step(confident(0.14)) for _ in range(50)]
+    assert changes.index(True) == 49 and r.delay == 4
+    for _ in range(200):
+        r.step(confident(0.14))
+    assert r.delay == 7  # 0.14 s, reached one sample at a time
+
+
+def test_ignores_weak_or_missing_estimates():
+    r = DelayRetimer(RetimingParams(hold_s=0.1), modelled_delay=3, ts_s=TS)
+    for _ in range(100):
+        r.step(confident(0.2, confidence=0.5))
+        r.step(LatencyEstimate())
+    assert r.delay == 3
+
+
+def test_interrupted_disagreement_restarts_the_hold():
+    r = DelayRetimer(RetimingParams(hold_s=1.0), modelled_delay=3, ts_s=TS)
+    for _ in range(10):
+        for _ in range(40):
+            r.step(confident(0.14))
+        r.step(confident(0.06))  # agrees with d = 3 again
+    assert r.delay == 3
+
+
+def test_clamped_to_the_plausible_range():
+    r = DelayRetimer(RetimingParams(hold_s=0.0, max_change_s=0.1), modelled_delay=3, ts_s=TS)
+    for _ in range(100):
+        r.step(confident(0.6))
+    assert r.delay == 8 and r.longest == 8
+    for _ in range(100):
+        r.step(confident(0.0))
+    assert r.delay == 1  # never below one sample
+
+
+@pytest.mark.parametrize("kwargs", [{"min_confidence": 0.0}, {"hold_s": -1.0}])
+def test_bad_params(kwargs):
+    with pytest.raises(ValueError):
+        RetimingParams(**kwargs)
+
+
+@pytest.fixture(scope="module")
+def auto_run():
+    profile = load_profile()
+    tuning = with_changes(profile.tuning, "test", latency_s="auto")
+    trajectory = builtin_scenario("paper-sinusoid", profile.ts_s).truncated(60.0)
+    return run_simulation(trajectory, profile, tuning, profile.simulation)
+
+
+def test_auto_finds_the_unmodelled_lag_on_the_paper_sinusoid(auto_run):
+    setup = load_profile().simulation
+    truth = setup.tracker_delay_s + setup.drive_delay_s + setup.extra_lag_s  # 0.44 s
+    for axis, (compensated, estimate) in auto_run.latency.items():
+        assert estimate.total_latency_s == pytest.approx(truth, abs=0.02), axis
+        assert estimate.unmodelled_lag_s == pytest.approx(setup.extra_lag_s, abs=0.02), axis
+        assert compensated == pytest.approx(truth, abs=0.02), axis
