@@ -33,7 +33,7 @@ from control_core.mpc import MpcController, MpcParams
 from control_core.observer import CouchObserver
 from control_core.predictors import make_predictor
 from control_core.predictors.scoring import ScoredPredictor
-from control_core.profile import AXES, Profile, Tuning, with_changes
+from control_core.profile import AXES, Profile, Tuning
 from control_core.reliability import ReliabilityParams, ReliabilityRule
 from control_core.retiming import DelayRetimer, RetimingParams
 
@@ -143,7 +143,7 @@ class AxisChain:
         tracker, self._delay = timing(profile, tuning)
         self._tracker_delay = tracker
         self._horizon = profile.samples(tuning.horizon_s)
-        self._set_leads()
+        self._set_leads(self._delay)
         self._predictor = ScoredPredictor(
             make_predictor(tuning.predictor, profile), score_lead=tracker + self._delay, ts_s=ts
         )
@@ -159,27 +159,22 @@ class AxisChain:
         self._retimer = (
             DelayRetimer(RetimingParams(), self._delay, ts) if tuning.latency_s == "auto" else None
         )
-        longest = self._retimer.longest if self._retimer else self._delay
-        self._sent = np.zeros(longest)  # commands sent, oldest first; the last d are pending
+        self._pending = np.zeros(self._delay)  # commands sent but not acting yet, oldest first
         self._u_prev = 0.0
         self._last_sample: float | None = None
         self._was_compensating = False
 
-    def _set_leads(self) -> None:
-        """Predictor leads for the current modelled drive delay."""
-        latency = self._tracker_delay + self._delay
-        self._leads = np.arange(latency + 1, latency + self._horizon + 1)
+    def _set_leads(self, drive_delay: int) -> None:
+        """Predictor leads for a drive delay (samples): the total latency compensated is the
+        tracker delay plus it. The controller's own model keeps the profile's drive delay:
+        with a perfect prediction of the paper sinusoid and the 0.08 s un-modelled lag,
+        re-modelling the delay inside the MPC left 0.27 mm after 20 s, correcting only the
+        lead 0.15 mm (measured; README)."""
+        self._latency_samples = self._tracker_delay + drive_delay
+        self._leads = np.arange(
+            self._latency_samples + 1, self._latency_samples + self._horizon + 1
+        )
         self._lead_now = np.array([self._tracker_delay])
-
-    def _retime(self, delay: int) -> None:
-        """Model a new drive delay: new controller, new leads (at a tick boundary)."""
-        ts = self._profile.ts_s
-        model = with_changes(self._profile.model, "latency auto", drive_delay_s=delay * ts)
-        profile = with_changes(self._profile, "latency auto", model=model.model_dump())
-        self._delay = delay
-        self._controller = make_controller(profile, self._tuning, self._axis, self._model)
-        self._set_leads()
-        self._was_compensating = False
 
     @property
     def latency_estimate(self) -> LatencyEstimate:
@@ -188,8 +183,8 @@ class AxisChain:
 
     @property
     def latency_s(self) -> float:
-        """Total latency compensated now (s): tracker delay + modelled drive delay."""
-        return (self._tracker_delay + self._delay) * self._profile.ts_s
+        """Total latency compensated now (s): tracker delay + (estimated) drive delay."""
+        return self._latency_samples * self._profile.ts_s
 
     @property
     def delay_samples(self) -> int:
@@ -211,7 +206,7 @@ class AxisChain:
         self._predictor.update(sample_mm)
         if sample_mm is not None:
             self._last_sample = sample_mm
-        pending = self._sent[len(self._sent) - self._delay :]
+        pending = self._pending
         position, velocity = self._observer.update(measured_mm, float(pending[0]))
         reference = -self._predictor.forecast(self._leads)
         predicted_now = float(self._predictor.forecast(self._lead_now)[0])
@@ -243,12 +238,12 @@ class AxisChain:
         violation = not self._interface.rel_min <= drive_rel <= self._interface.rel_max or abs(
             torque
         ) > self._torque.t_max * (1 + self._TORQUE_TOLERANCE)
-        self._sent[:-1] = self._sent[1:]
-        self._sent[-1] = u_effective
+        pending[:-1] = pending[1:]
+        pending[-1] = u_effective
         self._u_prev = u
         self._latency.update(u_effective, measured_mm, sample_mm)
         if self._retimer is not None and self._retimer.step(self._latency.estimate):
-            self._retime(self._retimer.delay)
+            self._set_leads(self._retimer.delay)
         return AxisTick(
             u_v=u,
             drive_v=self._interface.v_zero + drive_rel,

@@ -1,8 +1,8 @@
-"""``latency_s = "auto"``: when to change the drive delay the controller models.
+"""``latency_s = "auto"``: when to change the drive delay the compensated latency counts.
 
-The online estimator (``control_core.latency``) measures the command-to-motion delay D. A
-wrong modelled delay d inside the feedback loop is dangerous (DESIGN.md, measured
-pitfalls), but so is changing d on a noisy estimate. The rule, evaluated every tick:
+The online estimator (``control_core.latency``) measures the command-to-motion delay D; the
+chain then predicts the target tracker delay + d ahead. Changing d on a noisy estimate
+would shake the reference, so the rule, evaluated every tick, is:
 
 - an estimate counts only with confidence >= ``min_confidence``;
 - the wanted delay is round(D / Ts) samples, clamped to ``d_model +/- max_change_s``;
@@ -55,11 +55,6 @@ class DelayRetimer:
         self._hold = max(1, math.ceil(params.hold_s / ts_s - 1e-9))
         self.delay = modelled_delay
         self._differing = 0
-
-    @property
-    def longest(self) -> int:
-        """The longest delay the rule may model (samples)."""
-        return self._hi
 
     def step(self, estimate: LatencyEstimate) -> bool:
         """Take this tick's estimate; return True when ``delay`` has just changed."""

@@ -46,7 +46,7 @@ def test_clamped_to_the_plausible_range():
     r = DelayRetimer(RetimingParams(hold_s=0.0, max_change_s=0.1), modelled_delay=3, ts_s=TS)
     for _ in range(100):
         r.step(confident(0.6))
-    assert r.delay == 8 and r.longest == 8
+    assert r.delay == 8
     for _ in range(100):
         r.step(confident(0.0))
     assert r.delay == 1  # never below one sample
