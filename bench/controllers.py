@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from control_core.profile import with_changes
-from control_core.signals.scenarios import SCENARIOS, builtin_scenario
+from control_core.signals.scenarios import builtin_scenario
 from control_core.simulation import run_metrics, run_simulation
 from server.profiles import load_profile
 
@@ -45,7 +45,7 @@ def main() -> None:
         "| max abs v (mm/s) | violations |"
     )
     print("| --- | --- | --- | --- | --- | --- |")
-    for scenario in sorted(SCENARIOS):
+    for scenario in sorted(SOURCES):
         source, changes = SOURCES[scenario]
         trajectory = builtin_scenario(scenario, profile.ts_s)
         mask = normal_mask(trajectory)

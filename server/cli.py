@@ -12,6 +12,7 @@ import sys
 from control_core.chain import ChainConfigError
 from control_core.profile import ProfileError
 from control_core.signals.csv_trajectory import TrajectoryError
+from server.make_trace_command import add_make_trace_parser, run_make_trace_command
 from server.options import BadOption
 from server.predict_command import add_predict_parser, run_predict_command
 from server.simulate_command import add_simulate_parser, run_simulate_command
@@ -22,6 +23,7 @@ BAD_INPUT = (ProfileError, TrajectoryError, ChainConfigError, BadOption)
 COMMANDS = {
     "simulate": (add_simulate_parser, run_simulate_command),
     "predict": (add_predict_parser, run_predict_command),
+    "make-trace": (add_make_trace_parser, run_make_trace_command),
 }
 
 

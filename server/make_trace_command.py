@@ -33,7 +33,9 @@ DEFAULT_RATE_HZ = 50.0
 RATE_LIMITS_HZ = (5.0, 1000.0)
 """Accepted --rate (Hz): the CSV contract's minimum, and a sane maximum."""
 TIME_DECIMALS = 6
+"""Decimals of the written times (s) when the sample time is a whole number of us."""
 POSITION_DECIMALS = 4
+"""Decimals of the written positions (mm): 0.1 um, far below any tracker's noise."""
 
 SPEC_OPTIONS: tuple[tuple[str, str], ...] = (
     ("duration", "duration_s"),
@@ -50,19 +52,26 @@ SPEC_OPTIONS: tuple[tuple[str, str], ...] = (
 """Option (argparse dest) and the BreathingSpec field it overrides."""
 
 
-def _per_axis(text: str) -> tuple[float, float, float]:
+def _per_axis(text: str) -> tuple[float, ...]:
     """argparse type: ``LAT,LONG,VERT`` as three floats."""
     parts = text.split(",")
     if len(parts) != len(AXES):
         raise argparse.ArgumentTypeError(f"expected LAT,LONG,VERT (3 numbers), not {text!r}")
     try:
-        return tuple(float(p) for p in parts)  # type: ignore[return-value]
+        return tuple(float(p) for p in parts)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not 3 numbers: {text!r}") from None
 
 
 def add_make_trace_parser(sub: argparse._SubParsersAction) -> None:
-    """Add the ``make-trace`` sub-command to ``sub`` (from ``add_subparsers``)."""
+    """Add the ``make-trace`` sub-command.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned; the sub-command's name is
+        ``make-trace``.
+    """
     p = sub.add_parser(
         "make-trace",
         help="write a built-in scenario or a breathing-corpus trace as a trajectory CSV",
@@ -108,7 +117,17 @@ def add_make_trace_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_make_trace_command(args: argparse.Namespace) -> int:
-    """Write the trace (or print the list); returns the exit status 0.
+    """Write the trace (or print the list with --list).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed by the parser of :func:`add_make_trace_parser`.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
 
     Raises
     ------
@@ -161,7 +180,7 @@ def spec_from_args(spec: BreathingSpec, args: argparse.Namespace) -> BreathingSp
 
 
 def _paper_scenario(name: str, ts_s: float, args: argparse.Namespace) -> Trajectory:
-    """A scenario that is not in the corpus: no overrides; --duration can only cut it."""
+    """A built-in scenario outside the corpus: no overrides; --duration can only cut it."""
     for option, _ in SPEC_OPTIONS:
         if option != "duration" and getattr(args, option) is not None:
             flag = f"--{option.replace('_', '-')}"
@@ -201,18 +220,32 @@ def trajectory_csv(trajectory: Trajectory) -> str:
     ``t,<moving axes>,valid``, then one row a sample (t in s, positions in mm).
     """
     columns = [AXES.index(axis) for axis in trajectory.moving_axes]
-    buffer = io.StringIO()
-    for zone in trajectory.zones:
-        buffer.write(
-            f"# zone: {zone.name} {zone.t0_s:.{TIME_DECIMALS}f} {zone.t1_s:.{TIME_DECIMALS}f}\n"
-        )
-    buffer.write(",".join(["t", *trajectory.moving_axes, "valid"]) + "\n")
-    table = np.column_stack(
-        [trajectory.t_s, trajectory.target_mm[:, columns], trajectory.valid.astype(float)]
+    zones = "".join(
+        f"# zone: {z.name} {z.t0_s:.{TIME_DECIMALS}f} {z.t1_s:.{TIME_DECIMALS}f}\n"
+        for z in trajectory.zones
     )
-    formats = [f"%.{TIME_DECIMALS}f"] + [f"%.{POSITION_DECIMALS}f"] * len(columns) + ["%d"]
-    np.savetxt(buffer, table, fmt=formats, delimiter=",")
-    return buffer.getvalue()
+    head = ",".join(["t", *trajectory.moving_axes, "valid"])
+    values = io.StringIO()
+    np.savetxt(
+        values,
+        np.column_stack([trajectory.target_mm[:, columns], trajectory.valid]),
+        fmt=[f"%.{POSITION_DECIMALS}f"] * len(columns) + ["%d"],
+        delimiter=",",
+    )
+    times = _time_text(trajectory.t_s, trajectory.ts_s)
+    rows = values.getvalue().splitlines()
+    return zones + head + "\n" + "".join(f"{t},{r}\n" for t, r in zip(times, rows, strict=True))
+
+
+def _time_text(t_s: np.ndarray, ts_s: float) -> list[str]:
+    """Times that parse back onto the same sample grid ``k * ts_s``.
+
+    With a sample time of whole microseconds, TIME_DECIMALS decimals are exact; otherwise
+    (30 Hz: 0.0333... s) the shortest text that round-trips each float is written.
+    """
+    if abs(ts_s * 10**TIME_DECIMALS - round(ts_s * 10**TIME_DECIMALS)) < 1e-6:
+        return [f"{t:.{TIME_DECIMALS}f}" for t in t_s]
+    return [repr(float(t)) for t in t_s]
 
 
 def _write(path: Path, text: str, force: bool) -> None:

@@ -5,6 +5,7 @@ import time
 import numpy as np
 import pytest
 
+from control_core.signals.breathing import CORPUS, CORPUS_NOTES, generate_breathing
 from control_core.signals.scenarios import (
     SCENARIOS,
     BilinearFilter,
@@ -33,7 +34,7 @@ def _velocity(x, ts=TS):
 
 
 def test_registry_names_and_one_line_descriptions():
-    assert set(SCENARIOS) == {"paper-sinusoid", "paper-bilinear", "paper-sensor-3d"}
+    assert set(SCENARIOS) == {"paper-sinusoid", "paper-bilinear", "paper-sensor-3d", *CORPUS}
     for text in SCENARIOS.values():
         assert text and "\n" not in text
 
@@ -264,3 +265,16 @@ def test_sensor_is_smooth_with_slow_and_fast_moves(seed):
     durations = lengths * TS
     assert durations.min() < 1.2 and durations.max() > 3.0  # fast and slow strokes
     assert (~moving).mean() > 0.1  # the hand also pauses
+
+
+# ------------------------------------------------------------------ breathing corpus
+
+
+@pytest.mark.parametrize("name", sorted(CORPUS))
+def test_corpus_scenarios_are_the_generator_s_realisations(name):
+    traj = builtin_scenario(name, TS, seed=5)
+    same = generate_breathing(CORPUS[name], TS, 5, name)
+    np.testing.assert_array_equal(traj.target_mm, same.target_mm)
+    np.testing.assert_array_equal(traj.valid, same.valid)
+    assert traj.zones == same.zones and traj.name == name
+    assert SCENARIOS[name].startswith(CORPUS_NOTES[name])

@@ -7,6 +7,9 @@
   and amplitude through a bilinear filter, long only.
 - ``paper-sensor-3d``: the hand-moved position sensor (3.3.1, figure 7), the same signal on
   all three axes: range 50 mm, max |velocity| 16 mm/s, mean |velocity| about 4 mm/s.
+- ``breath-*``: the breathing corpus of :mod:`control_core.signals.breathing` (realistic
+  patient breathing for tuning and accepting predictors); the seed gives other
+  realisations of the same specification.
 
 Positions are the truth (no tracker noise; the simulator adds it) and start at 0 mm.
 Velocities quoted here are finite differences of the samples, ``diff(x) / ts_s``.
@@ -22,6 +25,7 @@ from scipy.optimize import brentq
 from scipy.signal import lfilter, lfiltic
 
 from control_core.profile import AXES
+from control_core.signals.breathing import CORPUS, corpus_description, generate_breathing
 from control_core.signals.trajectory import Trajectory, Zone
 
 SCENARIOS: dict[str, str] = {
@@ -32,6 +36,7 @@ SCENARIOS: dict[str, str] = {
     "paper-sensor-3d": "hand-moved sensor, same signal on lat, long, vert, 120 s: range 50 mm, "
     "max velocity 16 mm/s, mean velocity about 4 mm/s",
 }
+SCENARIOS.update({name: corpus_description(name) for name in CORPUS})
 
 MAX_TS_S = 0.1
 """Longest sample time (s) the scenarios are defined for (a profile's upper limit)."""
@@ -344,3 +349,11 @@ _GENERATORS: dict[str, Callable[[float, np.random.Generator], Trajectory]] = {
     "paper-bilinear": _paper_bilinear,
     "paper-sensor-3d": _paper_sensor_3d,
 }
+
+
+def _corpus_generator(name: str) -> Callable[[float, np.random.Generator], Trajectory]:
+    """The generator of the corpus trace ``name``: same trace as generate_breathing(seed)."""
+    return lambda ts_s, rng: generate_breathing(CORPUS[name], ts_s, rng, name)
+
+
+_GENERATORS.update({name: _corpus_generator(name) for name in CORPUS})
