@@ -79,6 +79,8 @@ def params_from_profile(cls: type[P], profile: Profile, name: str) -> P:
         default = fields[key].default
         if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
             overrides[key] = float(value)
+        elif isinstance(default, tuple) and isinstance(value, list):
+            overrides[key] = tuple(value)  # TOML arrays arrive as lists
         elif default is not dataclasses.MISSING and type(value) is not type(default):
             raise ProfileError(f"{where}.{key}: expected {type(default).__name__}, got {value!r}")
     try:

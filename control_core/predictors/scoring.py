@@ -27,6 +27,11 @@ class ScoredPredictor:
         Sample time (s).
     time_constant_s : float > 0
         Memory of the running averages (s).
+
+    Raises
+    ------
+    ValueError
+        If ``score_lead < 1``, or ``ts_s`` or ``time_constant_s`` is not positive.
     """
 
     def __init__(
@@ -34,6 +39,8 @@ class ScoredPredictor:
     ) -> None:
         if score_lead < 1:
             raise ValueError(f"score_lead must be >= 1, got {score_lead}")
+        if not (ts_s > 0 and time_constant_s > 0):
+            raise ValueError(f"ts_s and time_constant_s must be > 0, got {ts_s}, {time_constant_s}")
         self.predictor = predictor
         self.score_lead = score_lead
         self._alpha = min(1.0, ts_s / time_constant_s)
