@@ -144,8 +144,9 @@ class AxisChain:
         self._tracker_delay = tracker
         self._horizon = profile.samples(tuning.horizon_s)
         self._set_leads(self._delay)
+        tuned = profile.model_copy(update={"tuning": tuning})  # predictors read the latency
         self._predictor = ScoredPredictor(
-            make_predictor(tuning.predictor, profile), score_lead=tracker + self._delay, ts_s=ts
+            make_predictor(tuning.predictor, tuned), score_lead=tracker + self._delay, ts_s=ts
         )
         self._reliability = ReliabilityRule(ReliabilityParams(), ts)
         self._ramp_v = profile.interface.max_acceleration_mm_s2 * ts / profile.model.gain_mm_s_per_v
