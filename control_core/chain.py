@@ -37,6 +37,13 @@ from control_core.profile import AXES, Profile, Tuning
 from control_core.reliability import ReliabilityParams, ReliabilityRule
 from control_core.retiming import DelayRetimer, RetimingParams
 
+RELIABILITY_MEMORY_S = 4.0
+"""Memory (s) of the running prediction error and target motion the reliability rule uses."""
+
+HOME_SPEED_MM_S = 5.0
+"""Speed (mm/s) at which a couch whose prediction is unreliable returns to where compensation
+started (see ``control_core.reliability``)."""
+
 
 class ChainConfigError(ValueError):
     """The profile and tuning do not make a runnable chain; the message names the field."""
@@ -65,7 +72,9 @@ class AxisTick:
     solver_ok, fallback, exhausted : bool
         Controller status (see ``ControlOutput``).
     compensating : bool
-        The controller drove this axis this tick (else the command ramps to rest).
+        The controller steered this axis against the target this tick; otherwise it holds
+        the couch at the start position (prediction unreliable) or, when disabled, the
+        command ramps to rest.
     prediction_ok : bool
         The reliability rule allows compensation (see ``control_core.reliability``).
     predictor_error_mm, target_motion_mm : float
@@ -146,7 +155,10 @@ class AxisChain:
         self._set_leads(self._delay)
         tuned = profile.model_copy(update={"tuning": tuning})  # predictors read the latency
         self._predictor = ScoredPredictor(
-            make_predictor(tuning.predictor, tuned), score_lead=tracker + self._delay, ts_s=ts
+            make_predictor(tuning.predictor, tuned),
+            score_lead=tracker + self._delay,
+            ts_s=ts,
+            time_constant_s=RELIABILITY_MEMORY_S,
         )
         self._reliability = ReliabilityRule(ReliabilityParams(), ts)
         self._ramp_v = profile.interface.max_acceleration_mm_s2 * ts / profile.model.gain_mm_s_per_v
@@ -163,7 +175,10 @@ class AxisChain:
         self._pending = np.zeros(self._delay)  # commands sent but not acting yet, oldest first
         self._u_prev = 0.0
         self._last_sample: float | None = None
-        self._was_compensating = False
+        self._was_enabled = False
+        self._home_steps = (
+            HOME_SPEED_MM_S * ts * np.arange(self._delay + 1, self._delay + 1 + self._horizon)
+        )
 
     def _set_leads(self, drive_delay: int) -> None:
         """Predictor leads for a drive delay (samples): the total latency compensated is the
@@ -214,10 +229,15 @@ class AxisChain:
 
         prediction_ok = self._reliability.step(self._predictor.error_mm, self._predictor.motion_mm)
         compensating = enabled and prediction_ok and self._last_sample is not None
-        if compensating and not self._was_compensating:
-            self._controller.reset()
-        self._was_compensating = compensating
         if compensating:
+            measured_reference = -self._last_sample
+        else:  # holding: back to where compensation started, slowly
+            reference = self._home_reference(position)
+            measured_reference = float(reference[0])
+        if enabled and not self._was_enabled:
+            self._controller.reset()
+        self._was_enabled = enabled
+        if enabled:
             out = self._controller.step(
                 ControlInput(
                     position_mm=position,
@@ -226,7 +246,7 @@ class AxisChain:
                     pending_v=pending,
                     u_prev_v=self._u_prev,
                     reference_mm=reference,
-                    reference_measured_mm=-self._last_sample,
+                    reference_measured_mm=measured_reference,
                 )
             )
             u, solver_ok, fallback, exhausted = out.u_v, out.solver_ok, out.fallback, out.exhausted
@@ -259,6 +279,12 @@ class AxisChain:
             prediction_ok=prediction_ok,
             predictor_error_mm=self._predictor.error_mm,
             target_motion_mm=self._predictor.motion_mm,
+        )
+
+    def _home_reference(self, position_mm: float) -> np.ndarray:
+        """Couch reference from ``position_mm`` back to 0 at ``HOME_SPEED_MM_S`` (mm)."""
+        return math.copysign(1.0, position_mm) * np.maximum(
+            abs(position_mm) - self._home_steps, 0.0
         )
 
     def _toward_rest(self) -> float:

@@ -7,13 +7,17 @@ controller compensates) is clearly smaller than the target's recent motion.
 
 Rule, per axis, evaluated every tick on running RMS values (``ScoredPredictor``):
 
-- **stop** when ``error > stop_ratio * motion`` (default 0.8): the couch ramps to rest and
-  the tick output says why (``prediction_ok`` False);
-- **resume** when ``error < resume_ratio * motion`` (default 0.5) and the axis has been
-  stopped for at least ``min_stop_s`` (default 5 s): hysteresis and a dwell stop chatter;
-- until ``warmup_s`` of samples have been scored the rule does not stop an axis (the
-  running error is not yet meaningful); an axis whose target hardly moves
-  (``motion < min_motion_mm``) is not worth compensating and counts as stopped.
+- **learn first**: an axis starts stopped; it may start compensating once ``warmup_s`` of
+  samples have been scored and ``error < resume_ratio * motion`` (default 0.5);
+- **stop** when ``error > stop_ratio * motion`` (default 0.8);
+- **resume** when ``error < resume_ratio * motion`` and the axis has been stopped for at
+  least ``min_stop_s`` (default 5 s): hysteresis and a dwell stop chatter;
+- an axis whose target hardly moves (``motion < min_motion_mm``) is not worth compensating
+  and stays stopped.
+
+While an axis is stopped the chain brings the couch slowly back to where compensation
+started and holds it there (``prediction_ok`` False in the tick output): standing still at
+that position is exactly the uncompensated case.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ class ReliabilityParams:
     stop_ratio: float = 0.8
     resume_ratio: float = 0.5
     min_stop_s: float = 5.0
-    warmup_s: float = 5.0
+    warmup_s: float = 2.0
     min_motion_mm: float = 0.2
 
     def __post_init__(self) -> None:
@@ -61,9 +65,9 @@ class ReliabilityRule:
         self.reset()
 
     def reset(self) -> None:
-        """Back to the start: warming up, allowed to compensate."""
+        """Back to the start: stopped, learning."""
         self._scored = 0
-        self._stopped: int | None = None  # ticks since the axis was stopped
+        self._stopped: int | None = self._min_stop  # ticks since the axis was stopped
 
     @property
     def ok(self) -> bool:
@@ -77,14 +81,13 @@ class ReliabilityRule:
             return self.ok
         self._scored += 1
         if self._stopped is None:
-            if self._scored >= self._warmup and (
-                motion_mm < p.min_motion_mm or error_mm > p.stop_ratio * motion_mm
-            ):
+            if motion_mm < p.min_motion_mm or error_mm > p.stop_ratio * motion_mm:
                 self._stopped = 0
         else:
             self._stopped += 1
             if (
-                self._stopped >= self._min_stop
+                self._scored >= self._warmup
+                and self._stopped >= self._min_stop
                 and motion_mm >= p.min_motion_mm
                 and error_mm < p.resume_ratio * motion_mm
             ):

@@ -19,8 +19,11 @@ def profile():
 
 def matched(profile):
     """A profile whose simulated couch is exactly the controller's model when run with the
-    linear plant: no dead-zone inverse, no noise."""
-    return noiseless(without_dead_zone_inverse(profile))
+    linear plant: no dead-zone inverse, no noise; the CV predictor is exact on ramps."""
+    p = noiseless(without_dead_zone_inverse(profile))
+    return with_changes(
+        p, "test", tuning=with_changes(p.tuning, "test", predictor="cv-kalman").model_dump()
+    )
 
 
 def ramp(profile, speed_mm_s=5.0, duration_s=7.0):
@@ -39,8 +42,8 @@ def test_modelled_latency_is_compensated_exactly(profile):
     setup = with_changes(
         p.simulation, "test", plant="linear", extra_lag_s=0.0, tracker_noise_mm=0.0
     )
-    run = run_simulation(ramp(p), p, p.tuning, setup)
-    settled = run.trajectory.t_s > 4.0
+    run = run_simulation(ramp(p, duration_s=9.0), p, p.tuning, setup)
+    settled = run.trajectory.t_s > 6.0
     # one tick of timing error would leave 5 mm/s * 0.02 s = 0.1 mm
     assert np.abs(run.error_mm[settled, 0]).max() < 0.02
 
@@ -52,11 +55,11 @@ def test_unmodelled_lag_degrades_but_stays_bounded(profile):
     setup = with_changes(
         p.simulation, "test", plant="linear", extra_lag_s=0.08, tracker_noise_mm=0.0
     )
-    run = run_simulation(ramp(p, duration_s=9.0), p, p.tuning, setup)
+    run = run_simulation(ramp(p, duration_s=10.0), p, p.tuning, setup)
     t, err = run.trajectory.t_s, np.abs(run.error_mm[:, 0])
-    early, late = err[(t > 4.0) & (t < 6.0)].max(), err[t > 7.0].max()
-    assert 0.1 < early < 5.0 * 0.08 * 1.5  # clearly worse than matched, below 1.5 x v * lag
-    assert late <= early * 1.05  # not growing
+    early, late = err[(t > 7.0) & (t < 8.5)].max(), err[t > 8.5].max()
+    assert late <= early  # the oscillation after engaging decays
+    assert 0.05 < late < 5.0 * 0.08 * 1.5  # clearly worse than matched, below 1.5 x v * lag
 
 
 def test_drive_delay_shorter_than_a_tick_is_refused(profile):
@@ -83,9 +86,10 @@ def test_disabled_chain_requests_no_motion(profile):
 
 def test_range_limit_blocks_motion_further_out(profile):
     chain = AxisChain(profile, profile.tuning, "long")
-    hi = profile.axes["long"].range_mm[1]
-    ticks = [chain.step(hi + 1.0, -(hi + 20.0), True) for _ in range(20)]  # reference further out
-    assert all(t.drive_v == profile.interface.v_zero for t in ticks)
+    lo, hi = profile.axes["long"].range_mm
+    assert chain._limit(1.0, hi + 1.0) == 0.0 and chain._limit(-1.0, lo - 1.0) == 0.0
+    assert chain._limit(-1.0, hi + 1.0) == -1.0 and chain._limit(1.0, lo - 1.0) == 1.0
+    assert chain._limit(5.0, 0.0) == profile.interface.rel_max  # then the interface range
 
 
 class _Exhausted:

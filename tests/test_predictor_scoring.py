@@ -78,7 +78,7 @@ def test_hold_on_a_ramp_scores_slope_times_lead(lead, slope):
 
 def test_not_scored_until_a_forecast_is_due():
     lead = 10
-    scored = ScoredPredictor(HoldPredictor(), lead, TS)
+    scored = ScoredPredictor(HoldPredictor(), lead, TS, settle_s=0.0)
     assert math.isnan(scored.error_mm) and math.isnan(scored.motion_mm)
     for z in _ramp(lead, 4.0):
         scored.update(float(z))
@@ -135,8 +135,18 @@ def test_motion_of_a_sinusoid_is_amplitude_over_root_two():
     assert scored.motion_mm == pytest.approx(amplitude / math.sqrt(2), rel=0.02)
 
 
+def test_the_first_second_is_not_scored():
+    lead, settle = 10, round(1.0 / TS)
+    scored = ScoredPredictor(HoldPredictor(), lead, TS, settle_s=1.0)
+    for z in _ramp(settle + lead, 4.0):
+        scored.update(float(z))
+        assert math.isnan(scored.error_mm)
+    scored.update(99.0)
+    assert math.isfinite(scored.error_mm)
+
+
 def test_reset_forgets_scores_and_predictor():
-    scored = ScoredPredictor(HoldPredictor(), 4, TS)
+    scored = ScoredPredictor(HoldPredictor(), 4, TS, settle_s=0.0)
     for z in _ramp(50, 10.0):
         scored.update(float(z))
     assert math.isfinite(scored.error_mm) and scored.ready

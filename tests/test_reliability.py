@@ -17,36 +17,43 @@ def ticks(seconds):
     return round(seconds / TS)
 
 
-def test_stops_after_warmup_when_error_exceeds_motion():
-    rule = ReliabilityRule(ReliabilityParams(), TS)
-    assert all(rule.step(2.0, 1.0) for _ in range(ticks(5.0) - 1))  # warming up
-    assert not rule.step(2.0, 1.0)
-
-
-def test_resumes_only_after_dwell_and_below_resume_ratio():
+def test_learns_first_then_compensates_when_the_error_is_small():
     p = ReliabilityParams()
     rule = ReliabilityRule(p, TS)
+    assert not rule.ok  # starts stopped: learning
+    assert not any(rule.step(0.1, 1.0) for _ in range(ticks(p.warmup_s) - 1))
+    assert rule.step(0.1, 1.0)
+
+
+def test_never_starts_while_the_error_is_large():
+    rule = ReliabilityRule(ReliabilityParams(), TS)
+    assert not any(rule.step(0.7, 1.0) for _ in range(ticks(30.0)))  # between the ratios
+
+
+def started(p):
+    rule = ReliabilityRule(p, TS)
     for _ in range(ticks(p.warmup_s)):
-        rule.step(2.0, 1.0)
-    assert not rule.ok
-    assert not any(rule.step(0.1, 1.0) for _ in range(ticks(p.min_stop_s) - 2))
-    for _ in range(3):
         rule.step(0.1, 1.0)
     assert rule.ok
-    # between the ratios: hysteresis keeps it as it is
-    rule2 = ReliabilityRule(p, TS)
-    for _ in range(ticks(20)):
-        rule2.step(0.7, 1.0)
-    assert rule2.ok
+    return rule
+
+
+def test_stops_at_once_and_resumes_only_after_dwell_and_below_resume_ratio():
+    p = ReliabilityParams()
+    rule = started(p)
+    assert rule.step(0.7, 1.0)  # between the ratios: hysteresis keeps it compensating
+    assert not rule.step(0.9, 1.0)  # above stop_ratio: stops at once
+    assert not any(rule.step(0.1, 1.0) for _ in range(ticks(p.min_stop_s) - 1))
+    assert rule.step(0.1, 1.0)
 
 
 def test_unknown_values_change_nothing():
-    rule = ReliabilityRule(ReliabilityParams(warmup_s=0.0), TS)
+    rule = started(ReliabilityParams())
     assert rule.step(float("nan"), 1.0) and rule.step(1.0, float("nan"))
 
 
 def test_still_target_is_not_compensated():
-    rule = ReliabilityRule(ReliabilityParams(warmup_s=0.0), TS)
+    rule = started(ReliabilityParams())
     assert not rule.step(0.01, 0.05)
 
 
@@ -85,8 +92,11 @@ def test_white_noise_stops_compensation_and_is_no_worse_than_standing_still():
     assert residual <= still * 1.01
 
 
-def test_regular_breathing_never_stops_compensation():
+def test_regular_breathing_compensates_after_learning_and_never_stops():
     profile = load_profile()
     trajectory = builtin_scenario("paper-sinusoid", profile.ts_s).truncated(45.0)
     run = closed_loop(trajectory)
-    assert run.prediction_ok.all()
+    started = int(np.argmax(run.prediction_ok))
+    assert started * TS < 6.0  # learning: warm-up plus the running error settling
+    assert run.prediction_ok[started:].all()
+    assert np.abs(run.couch_mm[: started - 1]).max() < 0.05  # still while learning

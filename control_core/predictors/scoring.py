@@ -27,6 +27,9 @@ class ScoredPredictor:
         Sample time (s).
     time_constant_s : float > 0
         Memory of the running averages (s).
+    settle_s : float >= 0
+        Forecasts made in this time after the predictor's first sample are not scored: a
+        cold start's errors would linger in the running average (s).
 
     Raises
     ------
@@ -35,7 +38,12 @@ class ScoredPredictor:
     """
 
     def __init__(
-        self, predictor: Predictor, score_lead: int, ts_s: float, time_constant_s: float = 10.0
+        self,
+        predictor: Predictor,
+        score_lead: int,
+        ts_s: float,
+        time_constant_s: float = 10.0,
+        settle_s: float = 1.0,
     ) -> None:
         if score_lead < 1:
             raise ValueError(f"score_lead must be >= 1, got {score_lead}")
@@ -45,12 +53,14 @@ class ScoredPredictor:
         self.score_lead = score_lead
         self._alpha = min(1.0, ts_s / time_constant_s)
         self._lead = np.array([score_lead])
+        self._settle = max(0, round(settle_s / ts_s))
         self.reset_scores()
 
     def reset_scores(self) -> None:
         """Forget the running error and motion."""
         self._pending = np.full(self.score_lead, np.nan)  # forecasts for the coming ticks
         self._slot = 0
+        self._age = 0  # ticks since the predictor became ready
         self._mean_square_error = math.nan
         self._mean = math.nan
         self._mean_square_motion = math.nan
@@ -72,7 +82,9 @@ class ScoredPredictor:
                 self._mean_square_motion, (z - self._mean) ** 2
             )
         self.predictor.update(z_mm)
-        ahead = self.predictor.forecast(self._lead)[0] if self.predictor.ready else math.nan
+        self._age += self.predictor.ready
+        settled = self._age > self._settle
+        ahead = self.predictor.forecast(self._lead)[0] if settled else math.nan
         self._pending[self._slot] = ahead
         self._slot = (self._slot + 1) % self.score_lead
 

@@ -1,0 +1,102 @@
+"""Benchmark: closed-loop compensation with the prediction chain, against the issue's goals.
+
+1. Every corpus trace (seeds 0 and 1), default plant, ``--predictor auto``: residual RMSE
+   over uncompensated RMSE per moving axis (goal <= 0.4, and never above 1).
+2. paper-sinusoid: residual RMSE per normal zone with ``auto`` (goal <= 0.3 mm) and C_ctrl
+   no higher than the cv-kalman run.
+3. paper-sinusoid with the un-modelled 0.08 s lag: the online latency estimate (goal within
+   +/- 0.02 s of the simulated truth) and the residual with ``latency_s = "auto"`` against
+   the fixed setting.
+Run: .venv/bin/python bench/closed_loop.py [--seeds 0 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from control_core.profile import with_changes
+from control_core.signals.breathing import CORPUS
+from control_core.signals.scenarios import builtin_scenario
+from control_core.simulation import SimulationRun, run_metrics, run_simulation, zone_metrics
+from server.profiles import load_profile
+
+
+def simulate(trace: str, seed: int, **tuning_changes) -> SimulationRun:
+    profile = load_profile()
+    tuning = with_changes(profile.tuning, "bench", **tuning_changes)
+    trajectory = builtin_scenario(trace, profile.ts_s, seed=seed)
+    return run_simulation(trajectory, profile, tuning, profile.simulation, seed=seed)
+
+
+def corpus_table(seeds: list[int]) -> int:
+    """Print residual / uncompensated per trace and axis; return the number over the goal."""
+    print("| trace | seed | residual / uncompensated per axis | worst | <= 0.4 |")
+    print("| --- | --- | --- | --- | --- |")
+    over = 0
+    for trace in CORPUS:
+        for seed in seeds:
+            metrics = run_metrics(simulate(trace, seed, predictor="auto"))
+            ratios = {a: m["rmse_mm"] / m["uncompensated_rmse_mm"] for a, m in metrics.items()}
+            worst = max(ratios.values())
+            over += worst > 0.4
+            cells = ", ".join(f"{a} {r:.2f}" for a, r in ratios.items())
+            verdict = "yes" if worst <= 0.4 else "NO"
+            print(f"| {trace} | {seed} | {cells} | {worst:.2f} | {verdict} |")
+    return over
+
+
+def paper_sinusoid() -> None:
+    """Per-zone residual and C_ctrl of auto against cv-kalman."""
+    runs = {
+        p: zone_metrics(simulate("paper-sinusoid", 0, predictor=p)) for p in ("cv-kalman", "auto")
+    }
+    print(
+        "\n| zone | axis | RMSE cv-kalman | RMSE auto | <= 0.3 | C_ctrl cv-kalman | C_ctrl auto |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for zone_cv, zone_auto in zip(runs["cv-kalman"], runs["auto"], strict=True):
+        if not zone_cv["name"].startswith("normal"):
+            continue
+        for axis, cv in zone_cv["axes"].items():
+            auto = zone_auto["axes"][axis]
+            ok = "yes" if auto["rmse_mm"] <= 0.3 else "NO"
+            print(
+                f"| {zone_cv['name']} | {axis} | {cv['rmse_mm']:.3f} | {auto['rmse_mm']:.3f} | "
+                f"{ok} | {cv['c_ctrl']:.3f} | {auto['c_ctrl']:.3f} |"
+            )
+
+
+def latency() -> None:
+    """The online estimate and the effect of latency_s = auto."""
+    setup = load_profile().simulation
+    truth = setup.tracker_delay_s + setup.drive_delay_s + setup.extra_lag_s
+    print(f"\nLatency on paper-sinusoid (simulated truth {truth:.2f} s, predictor auto)")
+    print(
+        "| latency_s | axis | estimated total (s) | compensated at end (s) | "
+        "normal-zone RMSE (mm) |"
+    )
+    print("| --- | --- | --- | --- | --- |")
+    for setting in (load_profile().tuning.latency_s, "auto"):
+        run = simulate("paper-sinusoid", 0, predictor="auto", latency_s=setting)
+        zones = [z for z in zone_metrics(run) if z["name"].startswith("normal")]
+        for axis, (compensated, estimate) in run.latency.items():
+            rmse = max(z["axes"][axis]["rmse_mm"] for z in zones)
+            total = estimate.total_latency_s
+            print(
+                f"| {setting} | {axis} | {'-' if total is None else f'{total:.3f}'} | "
+                f"{compensated:.2f} | worst zone {rmse:.3f} |"
+            )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    args = parser.parse_args()
+    over = corpus_table(args.seeds)
+    print(f"\ntraces over the goal: {over}")
+    paper_sinusoid()
+    latency()
+
+
+if __name__ == "__main__":
+    main()
