@@ -40,6 +40,10 @@ from control_core.retiming import DelayRetimer, RetimingParams
 RELIABILITY_MEMORY_S = 4.0
 """Memory (s) of the running prediction error and target motion the reliability rule uses."""
 
+ENGAGE_S = 1.0
+"""Time (s) over which the reference blends from the couch position into compensation when
+compensation starts or resumes: no jolt for the patient."""
+
 HOME_SPEED_MM_S = 5.0
 """Speed (mm/s) at which a couch whose prediction is unreliable returns to where compensation
 started (see ``control_core.reliability``)."""
@@ -73,8 +77,9 @@ class AxisTick:
         Controller status (see ``ControlOutput``).
     compensating : bool
         The controller steered this axis against the target this tick; otherwise it holds
-        the couch at the start position (prediction unreliable) or, when disabled, the
-        command ramps to rest.
+        the couch at the start position (prediction unreliable) or, when disabled or after
+        the marker has been lost for longer than ``model.marker_hold_s``, the command ramps
+        to rest.
     prediction_ok : bool
         The reliability rule allows compensation (see ``control_core.reliability``).
     predictor_error_mm, target_motion_mm : float
@@ -176,6 +181,10 @@ class AxisChain:
         self._u_prev = 0.0
         self._last_sample: float | None = None
         self._was_enabled = False
+        self._unseen = 0  # ticks since the last tracker sample
+        self._marker_hold = profile.samples(profile.model.marker_hold_s)
+        self._engaged = 0.0  # blend weight of the compensation reference, 0..1
+        self._engage_step = ts / ENGAGE_S
         self._home_steps = (
             HOME_SPEED_MM_S * ts * np.arange(self._delay + 1, self._delay + 1 + self._horizon)
         )
@@ -222,22 +231,31 @@ class AxisChain:
         self._predictor.update(sample_mm)
         if sample_mm is not None:
             self._last_sample = sample_mm
+            self._unseen = 0
+        else:
+            self._unseen += 1
+        marker_held = self._unseen <= self._marker_hold
         pending = self._pending
         position, velocity = self._observer.update(measured_mm, float(pending[0]))
         reference = -self._predictor.forecast(self._leads)
         predicted_now = float(self._predictor.forecast(self._lead_now)[0])
 
         prediction_ok = self._reliability.step(self._predictor.error_mm, self._predictor.motion_mm)
-        compensating = enabled and prediction_ok and self._last_sample is not None
+        compensating = enabled and marker_held and prediction_ok and self._last_sample is not None
         if compensating:
+            self._engaged = min(1.0, self._engaged + self._engage_step)
+            if self._engaged < 1.0:  # blend in from where the couch was when it started
+                reference = self._engaged * reference + (1.0 - self._engaged) * position
             measured_reference = -self._last_sample
         else:  # holding: back to where compensation started, slowly
+            self._engaged = 0.0
             reference = self._home_reference(position)
             measured_reference = float(reference[0])
-        if enabled and not self._was_enabled:
+        controlled = enabled and marker_held
+        if controlled and not self._was_enabled:
             self._controller.reset()
-        self._was_enabled = enabled
-        if enabled:
+        self._was_enabled = controlled
+        if controlled:
             out = self._controller.step(
                 ControlInput(
                     position_mm=position,

@@ -120,13 +120,15 @@ class Simulation(_Frozen):
 
 
 class Model(_Frozen):
-    """The controller's linear model: velocity lag plus integrator, its drive delay, and the
-    tracker delay it assumes when ``tuning.latency_s`` is ``"auto"``."""
+    """The controller's linear model: velocity lag plus integrator, its drive delay, the
+    tracker delay it assumes when ``tuning.latency_s`` is ``"auto"``, and how long it
+    predicts through marker loss before the couch ramps to rest (``marker_hold_s``)."""
 
     gain_mm_s_per_v: float = Field(gt=0)
     time_constant_s: float = Field(gt=0, le=2)
     drive_delay_s: float = Field(ge=0, le=1)
     tracker_delay_s: float = Field(ge=0, le=2)
+    marker_hold_s: float = Field(default=0.5, ge=0, le=5)
 
 
 class Torque(_Frozen):

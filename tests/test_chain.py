@@ -48,18 +48,24 @@ def test_modelled_latency_is_compensated_exactly(profile):
     assert np.abs(run.error_mm[settled, 0]).max() < 0.02
 
 
-def test_unmodelled_lag_degrades_but_stays_bounded(profile):
+def test_unmodelled_lag_degrades_but_stays_stable(profile):
     """The DESIGN pitfall: a drive delay the model lacks (0.08 s) disturbs the feedback loop.
-    On a ramp it shows as an oscillation around the target that must not grow."""
+    On a ramp it shows as a larger, slower-decaying error after engaging, that must decay."""
     p = matched(profile)
-    setup = with_changes(
-        p.simulation, "test", plant="linear", extra_lag_s=0.08, tracker_noise_mm=0.0
-    )
-    run = run_simulation(ramp(p, duration_s=10.0), p, p.tuning, setup)
-    t, err = run.trajectory.t_s, np.abs(run.error_mm[:, 0])
-    early, late = err[(t > 7.0) & (t < 8.5)].max(), err[t > 8.5].max()
-    assert late <= early  # the oscillation after engaging decays
-    assert 0.05 < late < 5.0 * 0.08 * 1.5  # clearly worse than matched, below 1.5 x v * lag
+    errors = {}
+    for lag in (0.0, 0.08):
+        setup = with_changes(
+            p.simulation, "test", plant="linear", extra_lag_s=lag, tracker_noise_mm=0.0
+        )
+        run = run_simulation(ramp(p, duration_s=10.0), p, p.tuning, setup)
+        errors[lag] = (run.trajectory.t_s, np.abs(run.error_mm[:, 0]))
+    t, lagged = errors[0.08]
+    _, exact = errors[0.0]
+    window = (t > 5.0) & (t < 7.0)
+    assert lagged[window].max() > 10 * exact[window].max()  # clearly worse than matched
+    early, late = lagged[window].max(), lagged[t > 8.5].max()
+    assert late < early / 3  # decays: the loop stays stable
+    assert late < 5.0 * 0.08  # below v * lag
 
 
 def test_drive_delay_shorter_than_a_tick_is_refused(profile):
