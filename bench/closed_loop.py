@@ -73,18 +73,18 @@ def latency() -> None:
     print(f"\nLatency on paper-sinusoid (simulated truth {truth:.2f} s, predictor auto)")
     print(
         "| latency_s | axis | estimated total (s) | compensated at end (s) | "
-        "normal-zone RMSE (mm) |"
+        "RMSE per normal zone (mm) |"
     )
     print("| --- | --- | --- | --- | --- |")
     for setting in (load_profile().tuning.latency_s, "auto"):
         run = simulate("paper-sinusoid", 0, predictor="auto", latency_s=setting)
         zones = [z for z in zone_metrics(run) if z["name"].startswith("normal")]
         for axis, (compensated, estimate) in run.latency.items():
-            rmse = max(z["axes"][axis]["rmse_mm"] for z in zones)
+            rmse = ", ".join(f"{z['name']} {z['axes'][axis]['rmse_mm']:.3f}" for z in zones)
             total = estimate.total_latency_s
             print(
                 f"| {setting} | {axis} | {'-' if total is None else f'{total:.3f}'} | "
-                f"{compensated:.2f} | worst zone {rmse:.3f} |"
+                f"{compensated:.2f} | {rmse} |"
             )
 
 

@@ -54,7 +54,13 @@ def main() -> None:
             setup = with_changes(setup, "bench", tracker_delay_s=changes["tracker_delay_s"])
         latency = changes.get("latency_s", profile.tuning.latency_s)
         for controller in CONTROLLERS:
-            tuning = with_changes(profile.tuning, "bench", controller=controller, latency_s=latency)
+            tuning = with_changes(
+                profile.tuning,
+                "bench",
+                controller=controller,
+                predictor="cv-kalman",
+                latency_s=latency,
+            )
             metrics = run_metrics(run_simulation(trajectory, profile, tuning, setup), mask)
             rmse = ", ".join(f"{a} {m['rmse_mm']:.2f}" for a, m in metrics.items())
             c_ctrl = max(m["c_ctrl"] for m in metrics.values())

@@ -1,6 +1,8 @@
 """Benchmark: 3-axis chain step time and the real-time factor of `simulate`.
 
-Goals (issue 2): step p99 < 1 ms; simulate paper-sinusoid >= 200x real time.
+Goals (issue 2): step p99 < 1 ms; simulate paper-sinusoid >= 200x real time. Measured side
+by side in one run with the paper's cv-kalman predictor and with the default ``auto``
+(which runs five predictors per axis).
 Run: .venv/bin/python bench/step_time.py [--ticks N] [--repeats R]
 """
 
@@ -14,16 +16,21 @@ import numpy as np
 
 from control_core.chain import CouchChain
 from control_core.plants import make_couch_model
-from control_core.profile import AXES
+from control_core.profile import AXES, with_changes
 from control_core.signals.scenarios import builtin_scenario
 from control_core.simulation import run_simulation
 from server.profiles import load_profile
 
 
-def chain_step_times(ticks: int) -> np.ndarray:
-    """Seconds per 3-axis chain.step() in closed loop with the default plant."""
+def tuned(predictor: str):
     profile = load_profile()
-    chain = CouchChain(profile, profile.tuning, AXES)
+    return profile, with_changes(profile.tuning, "bench", predictor=predictor)
+
+
+def chain_step_times(ticks: int, predictor: str) -> np.ndarray:
+    """Seconds per 3-axis chain.step() in closed loop with the default plant."""
+    profile, tuning = tuned(predictor)
+    chain = CouchChain(profile, tuning, AXES)
     rng = np.random.default_rng(1)
     plants = [make_couch_model(profile.simulation.plant, profile, a, rng) for a in AXES]
     t = np.arange(ticks) * profile.ts_s
@@ -47,14 +54,14 @@ def chain_step_times(ticks: int) -> np.ndarray:
     return times[100:]  # skip start-up
 
 
-def realtime_factors(repeats: int) -> list[float]:
+def realtime_factors(repeats: int, predictor: str) -> list[float]:
     """Simulated seconds per wall second of the paper-sinusoid run."""
-    profile = load_profile()
+    profile, tuning = tuned(predictor)
     trajectory = builtin_scenario("paper-sinusoid", profile.ts_s)
     factors = []
     for _ in range(repeats):
         start = time.perf_counter()
-        run_simulation(trajectory, profile, profile.tuning, profile.simulation)
+        run_simulation(trajectory, profile, tuning, profile.simulation)
         factors.append(trajectory.duration_s / (time.perf_counter() - start))
     return factors
 
@@ -64,20 +71,22 @@ def main() -> None:
     parser.add_argument("--ticks", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    steps = chain_step_times(args.ticks) * 1e3
-    factors = realtime_factors(args.repeats)
-    print("| measure | median | p99 | goal | reached |")
-    print("| --- | --- | --- | --- | --- |")
-    p99 = float(np.percentile(steps, 99))
-    print(
-        f"| 3-axis chain step (ms, {len(steps)} ticks) | {np.median(steps):.3f} | {p99:.3f} "
-        f"| p99 < 1 ms | {'yes' if p99 < 1 else 'no'} |"
-    )
-    med = statistics.median(factors)
-    print(
-        f"| simulate paper-sinusoid real-time factor ({args.repeats} runs) | {med:.0f}x | "
-        f"min {min(factors):.0f}x | >= 200x | {'yes' if med >= 200 else 'no'} |"
-    )
+    print("| predictor | measure | median | p99 | goal | reached |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for predictor in ("cv-kalman", "auto"):
+        steps = chain_step_times(args.ticks, predictor) * 1e3
+        p99 = float(np.percentile(steps, 99))
+        print(
+            f"| {predictor} | 3-axis chain step (ms, {len(steps)} ticks) | "
+            f"{np.median(steps):.3f} | {p99:.3f} | p99 < 1 ms | {'yes' if p99 < 1 else 'no'} |"
+        )
+        factors = realtime_factors(args.repeats, predictor)
+        med = statistics.median(factors)
+        print(
+            f"| {predictor} | simulate paper-sinusoid real-time factor ({args.repeats} runs) "
+            f"| {med:.0f}x | min {min(factors):.0f}x | >= 200x | "
+            f"{'yes' if med >= 200 else 'no'} |"
+        )
 
 
 if __name__ == "__main__":

@@ -173,7 +173,9 @@ class AxisChain:
         self._interface = profile.interface
         self._range = profile.axes[axis].range_mm
         self._torque = profile.torque
-        self._latency = LatencyEstimator(LatencyParams(), self._model, self._delay, tracker, ts)
+        self._latency = LatencyEstimator(
+            LatencyParams(), self._model, self._delay, tracker, ts, phase=7 * AXES.index(axis)
+        )
         self._retimer = (
             DelayRetimer(RetimingParams(), self._delay, ts) if tuning.latency_s == "auto" else None
         )

@@ -294,6 +294,9 @@ class LatencyEstimator:
         T_tr, the tracker delay the chain assumes, H_L - d (samples).
     ts_s : float > 0
         Sample time (s), one ``update()`` per tick.
+    phase : int >= 0
+        Tick (modulo the update interval) at which this estimator recomputes; give the
+        axes different phases so their periodic work falls on different ticks.
 
     Raises
     ------
@@ -309,6 +312,7 @@ class LatencyEstimator:
         modelled_drive_delay_samples: int,
         tracker_delay_samples_assumed: int,
         ts_s: float,
+        phase: int = 0,
     ) -> None:
         _check_setup(model, modelled_drive_delay_samples, tracker_delay_samples_assumed, ts_s)
         self.params = params
@@ -316,6 +320,7 @@ class LatencyEstimator:
         self._d = modelled_drive_delay_samples
         self._tracker = tracker_delay_samples_assumed
         self._every = max(1, round(params.update_every_s / ts_s))
+        self._phase = phase % self._every  # estimators of several axes take turns
         self._n = round(params.window_s / ts_s) + 1  # readings: n - 1 increments
         if self._n - 1 - self._tracker < 3 * round(params.max_lag_s / ts_s):
             raise LatencyConfigError("window_s is too short for max_lag_s and the tracker delay")
@@ -356,7 +361,7 @@ class LatencyEstimator:
         self._buf[:, i] = column
         self._buf[:, i + self._n] = column
         self._ticks += 1
-        if self._ticks >= self._n and self._ticks % self._every == 0:
+        if self._ticks >= self._n and self._ticks % self._every == self._phase:
             self._estimate = self._compute()
 
     def _window(self) -> np.ndarray:

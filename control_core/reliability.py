@@ -33,7 +33,7 @@ class ReliabilityParams:
     stop_ratio: float = 0.8
     resume_ratio: float = 0.5
     min_stop_s: float = 5.0
-    warmup_s: float = 2.0
+    warmup_s: float = 1.0
     min_motion_mm: float = 0.2
 
     def __post_init__(self) -> None:

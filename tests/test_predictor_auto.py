@@ -143,7 +143,7 @@ def test_no_switch_before_the_errors_settle():
     candidates = {"a": Scripted(truth, 1.0, 1.0, n), "b": Scripted(truth, 0.1, 0.1, n)}
     params = AutoParams(dwell_s=0.0, error_time_constant_s=10.0)
     _, active = _run(AutoPredictor(candidates, params, TS, 5), list(truth[:n]))
-    settle = round(1.0 / TS)  # ScoredPredictor does not score its first second
+    settle = round(0.5 / TS)  # ScoredPredictor does not score its first half second
     assert active.index("b") == settle + round(10.0 / TS) + 5 - 1
 
 

@@ -126,13 +126,14 @@ def test_error_forgets_with_the_time_constant():
     assert scored.error_mm == pytest.approx(math.sqrt(expected), rel=1e-9)
 
 
-def test_motion_of_a_sinusoid_is_amplitude_over_root_two():
+def test_motion_is_the_rms_of_the_target_offset_included():
+    """What standing still at the start position leaves: offset and oscillation."""
     amplitude, period, tau = 7.0, 4.0, 30.0
     t = TS * np.arange(round(300.0 / TS))
     scored = ScoredPredictor(HoldPredictor(), 10, TS, time_constant_s=tau)
     for z in 2.0 + amplitude * np.sin(2 * np.pi * t / period):
         scored.update(float(z))
-    assert scored.motion_mm == pytest.approx(amplitude / math.sqrt(2), rel=0.02)
+    assert scored.motion_mm == pytest.approx(math.sqrt(2.0**2 + amplitude**2 / 2), rel=0.02)
 
 
 def test_the_first_second_is_not_scored():

@@ -2,8 +2,9 @@
 
 :class:`ScoredPredictor` wraps any predictor: each tick it remembers the forecast made for
 ``score_lead`` samples ahead and, when the sample for that tick arrives, folds the
-difference into an exponentially weighted RMS error. It also keeps the RMS motion of the
-target about its running mean, the motion that compensation removes.
+difference into an exponentially weighted RMS error. It also keeps the running RMS of the
+target position itself: the residual left if the couch stood still where compensation
+started, which is what compensation has to beat.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class ScoredPredictor:
         score_lead: int,
         ts_s: float,
         time_constant_s: float = 10.0,
-        settle_s: float = 1.0,
+        settle_s: float = 0.5,
     ) -> None:
         if score_lead < 1:
             raise ValueError(f"score_lead must be >= 1, got {score_lead}")
@@ -62,7 +63,6 @@ class ScoredPredictor:
         self._slot = 0
         self._age = 0  # ticks since the predictor became ready
         self._mean_square_error = math.nan
-        self._mean = math.nan
         self._mean_square_motion = math.nan
 
     def reset(self) -> None:
@@ -77,10 +77,7 @@ class ScoredPredictor:
             z = float(z_mm)
             if not math.isnan(due):
                 self._mean_square_error = self._average(self._mean_square_error, (z - due) ** 2)
-            self._mean = self._average(self._mean, z)
-            self._mean_square_motion = self._average(
-                self._mean_square_motion, (z - self._mean) ** 2
-            )
+            self._mean_square_motion = self._average(self._mean_square_motion, z * z)
         self.predictor.update(z_mm)
         self._age += self.predictor.ready
         settled = self._age > self._settle
@@ -106,5 +103,6 @@ class ScoredPredictor:
 
     @property
     def motion_mm(self) -> float:
-        """Running RMS of the target about its running mean (mm); NaN before any sample."""
+        """Running RMS of the target position (mm): the residual with the couch still at its
+        start position; NaN before any sample."""
         return math.sqrt(self._mean_square_motion)
