@@ -152,7 +152,7 @@ class AxisChain:
 
     def __init__(self, profile: Profile, tuning: Tuning, axis: str) -> None:
         ts = profile.ts_s
-        self._profile, self._tuning, self._axis = profile, tuning, axis
+        self._ts = ts
         self._model = from_profile(profile.model, ts)
         tracker, self._delay = timing(profile, tuning)
         self._tracker_delay = tracker
@@ -211,7 +211,7 @@ class AxisChain:
     @property
     def latency_s(self) -> float:
         """Total latency compensated now (s): tracker delay + (estimated) drive delay."""
-        return self._latency_samples * self._profile.ts_s
+        return self._latency_samples * self._ts
 
     @property
     def delay_samples(self) -> int:
