@@ -46,6 +46,30 @@ def two_sinusoids(duration_s: float) -> np.ndarray:
     return 6.0 * np.sin(2 * np.pi * t / 4.0) + 2.0 * np.sin(2 * np.pi * t / 1.3 + 0.7)
 
 
+def lujan_cycles(
+    t: np.ndarray,
+    rng: np.random.Generator,
+    n: int,
+    period_s: float,
+    amplitude_mm: float,
+    variability: float,
+) -> np.ndarray:
+    """Lujan cycles from exhale to exhale, ``-b_c sin^{2n}(pi (t - t_c) / tau_c)`` (mm), with
+    each cycle's period and depth drawn about their means (relative std ``variability``,
+    clipped at 2.5 std)."""
+    z = np.zeros_like(t)
+    start = 0.0
+    while start < t[-1]:
+        tau, b = (
+            x * (1 + variability * float(np.clip(rng.normal(), -2.5, 2.5)))
+            for x in (period_s, amplitude_mm)
+        )
+        cycle = (t >= start) & (t < start + tau)
+        z[cycle] = -b * np.sin(np.pi * (t[cycle] - start) / tau) ** (2 * n)
+        start += tau
+    return z
+
+
 def irregular_breathing(
     duration_s: float,
     seed: int,
@@ -75,16 +99,7 @@ def irregular_breathing(
     """
     rng = np.random.default_rng(seed)
     t = TS * np.arange(round(duration_s / TS))
-    z = np.zeros_like(t)
-    start = 0.0
-    while start < t[-1]:
-        tau, b = (
-            x * (1 + variability * float(np.clip(rng.normal(), -2.5, 2.5)))
-            for x in (period_s, amplitude_mm)
-        )
-        cycle = (t >= start) & (t < start + tau)
-        z[cycle] = -b * np.sin(np.pi * (t[cycle] - start) / tau) ** (2 * n)
-        start += tau
+    z = lujan_cycles(t, rng, n, period_s, amplitude_mm, variability)
     phase = rng.uniform(0, 2 * np.pi, 2)
     drift = np.sin(2 * np.pi * t / 47.0 + phase[0]) + np.sin(2 * np.pi * t / 83.0 + phase[1])
     return z + 0.5 * drift_mm * drift

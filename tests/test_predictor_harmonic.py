@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import pytest
+from breathing_signals import lujan_cycles
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -57,16 +58,7 @@ def lujan_breathing(
     """
     rng = np.random.default_rng(seed)
     t = times(duration_s)
-    z = np.zeros_like(t)
-    start = 0.0
-    while start < t[-1]:
-        tau, b = (
-            x * (1 + variability * float(np.clip(rng.normal(), -2.5, 2.5)))
-            for x in (period_s, amplitude_mm)
-        )
-        cycle = (t >= start) & (t < start + tau)
-        z[cycle] = -b * np.sin(np.pi * (t[cycle] - start) / tau) ** (2 * n)
-        start += tau
+    z = lujan_cycles(t, rng, n, period_s, amplitude_mm, variability)
     return z + drift_mm * np.sin(2 * np.pi * t / 70.0 + rng.uniform(0, 2 * np.pi))
 
 
