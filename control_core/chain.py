@@ -159,6 +159,7 @@ class AxisChain:
         self._horizon = profile.samples(tuning.horizon_s)
         self._set_leads(self._delay)
         tuned = profile.model_copy(update={"tuning": tuning})  # predictors read the latency
+        self._predictor_name = tuning.predictor
         self._predictor = ScoredPredictor(
             make_predictor(tuning.predictor, tuned),
             score_lead=tracker + self._delay,
@@ -212,6 +213,13 @@ class AxisChain:
     def latency_s(self) -> float:
         """Total latency compensated now (s): tracker delay + (estimated) drive delay."""
         return self._latency_samples * self._ts
+
+    @property
+    def predictor_in_use(self) -> str:
+        """Name of the predictor whose forecast steers the axis now (``auto`` reports the
+        candidate it has chosen)."""
+        inner = self._predictor.predictor
+        return getattr(inner, "active", self._predictor_name)
 
     @property
     def delay_samples(self) -> int:
@@ -376,6 +384,10 @@ class CouchChain:
         self._couch_history = np.zeros((tracker_delay + 1, len(axes)))  # ring buffer
         self._newest = 0
         self._fault = False
+
+    def predictors_in_use(self) -> dict[str, str]:
+        """Per axis: the predictor steering it now."""
+        return {axis: c.predictor_in_use for axis, c in self._chains.items()}
 
     def latency(self) -> dict[str, tuple[float, LatencyEstimate]]:
         """Per axis: the latency compensated now (s) and the online estimate."""

@@ -12,18 +12,24 @@ import sys
 from control_core.chain import ChainConfigError
 from control_core.profile import ProfileError
 from control_core.signals.csv_trajectory import TrajectoryError
+from server.auth import UserError
+from server.hardware.base import HardwareError
 from server.make_trace_command import add_make_trace_parser, run_make_trace_command
 from server.options import BadOption
 from server.predict_command import add_predict_parser, run_predict_command
+from server.serve_command import add_serve_parser, run_serve_command
 from server.simulate_command import add_simulate_parser, run_simulate_command
+from server.users_command import add_users_parser, run_users_command
 
-BAD_INPUT = (ProfileError, TrajectoryError, ChainConfigError, BadOption)
+BAD_INPUT = (ProfileError, TrajectoryError, ChainConfigError, BadOption, UserError, HardwareError)
 
 
 COMMANDS = {
+    "serve": (add_serve_parser, run_serve_command),
     "simulate": (add_simulate_parser, run_simulate_command),
     "predict": (add_predict_parser, run_predict_command),
     "make-trace": (add_make_trace_parser, run_make_trace_command),
+    "users": (add_users_parser, run_users_command),
 }
 
 

@@ -15,12 +15,14 @@ AXIS_FIELDS: tuple[str, ...] = (
     "error_mm",
     "u_v",
     "drive_v",
+    "applied_v",
     "measured_mm",
     "reference_mm",
 )
 """Per-axis columns, each prefixed ``<axis>_``: target, couch position, predicted target,
-residual error = target + couch, controller output (linear domain), drive voltage sent
-(absolute), potentiometer reading, couch reference when the command acts."""
+residual error = target + couch, controller output (linear domain), drive voltage requested
+(absolute), drive voltage applied after the drive's own limiting, potentiometer reading, couch
+reference when the command acts."""
 
 
 def log_header() -> list[str]:

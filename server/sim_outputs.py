@@ -27,6 +27,7 @@ def log_table(run: SimulationRun) -> np.ndarray:
         "error_mm": run.error_mm,
         "u_v": run.u_v,
         "drive_v": run.drive_v,
+        "applied_v": run.drive_v,  # the simulated couch applies what it is sent
         "measured_mm": run.measured_mm,
         "reference_mm": run.reference_mm,
     }

@@ -1,0 +1,1 @@
+"""The REST and websocket API (DESIGN.md contracts)."""

@@ -1,0 +1,1 @@
+"""Couch drives and surrogate sources behind one interface (``base``), made by ``factory``."""

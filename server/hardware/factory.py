@@ -1,0 +1,108 @@
+"""Make drives and sources from their configuration spec (``--drive``, ``--source``).
+
+Drive specs: ``sim`` (the profile's simulated plant), ``sim:PLANT``, ``modbus://HOST:PORT``.
+Source specs: ``builtin:NAME``, ``file:PATH.csv``, ``igtl://HOST:PORT``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TypeVar
+
+from control_core.profile import PLANT_MODELS, Profile
+from server.hardware.base import Drive, HardwareError, Source
+from server.hardware.sim_drive import SimDrive
+from server.hardware.sources import builtin_source, file_source
+
+DEFAULT_SOURCE = "builtin:paper-sinusoid"
+
+DRIVE_FORMS = f"sim, sim:PLANT (PLANT one of {', '.join(PLANT_MODELS)}), modbus://HOST:PORT"
+SOURCE_FORMS = "builtin:NAME, file:PATH.csv, igtl://HOST:PORT"
+
+_BARE = frozenset({"sim"})  # schemes that form a whole spec on their own
+T = TypeVar("T")
+
+
+def _sim_drive(rest: str, profile: Profile, seed: int) -> Drive:
+    return SimDrive(profile, rest or None, seed)
+
+
+def _modbus_drive(rest: str, profile: Profile, seed: int) -> Drive:
+    raise HardwareError(
+        f"drive 'modbus:{rest}': the Modbus TCP drive is not available yet; use sim or sim:PLANT"
+    )
+
+
+def _igtl_source(rest: str, profile: Profile, seed: int) -> Source:
+    raise HardwareError(
+        f"source 'igtl:{rest}': the OpenIGTLink source is not available yet; "
+        "use builtin:NAME or file:PATH.csv"
+    )
+
+
+_DRIVES: dict[str, Callable[[str, Profile, int], Drive]] = {
+    "sim": _sim_drive,
+    "modbus": _modbus_drive,
+}
+_SOURCES: dict[str, Callable[[str, Profile, int], Source]] = {
+    "builtin": builtin_source,
+    "file": file_source,
+    "igtl": _igtl_source,
+}
+
+
+def make_drive(spec: str, profile: Profile, seed: int = 0) -> Drive:
+    """The couch drive a spec names, not yet configured.
+
+    Parameters
+    ----------
+    spec : str
+        ``sim``, ``sim:PLANT`` or ``modbus://HOST:PORT``.
+    profile : Profile
+    seed : int >= 0
+        Seeds a simulated drive's noise.
+
+    Raises
+    ------
+    HardwareError
+        Unknown form (the message lists the accepted ones), unknown plant, or a drive that
+        cannot be made.
+    """
+    return _make(_DRIVES, "drive", DRIVE_FORMS, spec, profile, seed)
+
+
+def make_source(spec: str, profile: Profile, seed: int = 0) -> Source:
+    """The surrogate source a spec names, not yet started.
+
+    Parameters
+    ----------
+    spec : str
+        ``builtin:NAME``, ``file:PATH.csv`` or ``igtl://HOST:PORT``.
+    profile : Profile
+    seed : int >= 0
+        Seeds a simulated source's scenario and tracker noise.
+
+    Raises
+    ------
+    HardwareError
+        Unknown form (the message lists the accepted ones), unknown scenario, unreadable file.
+    TrajectoryError
+        A CSV file that is not a valid trajectory.
+    """
+    return _make(_SOURCES, "source", SOURCE_FORMS, spec, profile, seed)
+
+
+def _make(
+    makers: dict[str, Callable[[str, Profile, int], T]],
+    kind: str,
+    forms: str,
+    spec: str,
+    profile: Profile,
+    seed: int,
+) -> T:
+    """Split ``scheme:rest`` and call the scheme's maker (rest "" for a bare ``sim``)."""
+    scheme, colon, rest = spec.partition(":")
+    maker = makers.get(scheme)
+    if maker is None or (colon and not rest) or (not colon and scheme not in _BARE):
+        raise HardwareError(f"unknown {kind} {spec!r}; accepted forms: {forms}")
+    return maker(rest, profile, seed)
