@@ -12,8 +12,11 @@ open session is closed cleanly.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from pydantic import ValidationError
@@ -109,6 +112,20 @@ def banner(settings: ServeSettings, viser_port: int, admin_password: str | None)
 def run_serve_command(args: argparse.Namespace) -> int:
     import uvicorn  # the web stack is imported only by the command that needs it
 
+    class _CleanExitServer(uvicorn.Server):
+        """uvicorn's server, but a SIGTERM/SIGINT that led to a clean shutdown ends with
+        status 0 instead of being raised again once the server has stopped."""
+
+        @contextlib.contextmanager
+        def capture_signals(self) -> Iterator[None]:
+            stops = (signal.SIGINT, signal.SIGTERM)
+            previous = {sig: signal.signal(sig, self.handle_exit) for sig in stops}
+            try:
+                yield
+            finally:
+                for sig, handler in previous.items():
+                    signal.signal(sig, handler)
+
     from server.api.app import create_app
     from server.auth import create_first_admin
     from server.runtime import Runtime
@@ -130,7 +147,7 @@ def run_serve_command(args: argparse.Namespace) -> int:
         ssl_certfile=str(settings.tls_certfile) if settings.tls_certfile else None,
         ssl_keyfile=str(settings.tls_keyfile) if settings.tls_keyfile else None,
     )
-    server = uvicorn.Server(config)
+    server = _CleanExitServer(config)
     server.run()
     print("couchtrack: stopped; couch at rest, drive disabled, log flushed", file=sys.stderr)
     return 0 if server.started else 1
