@@ -351,8 +351,10 @@ class TickOutput:
     compensating : bool
         At least one axis is driven by its controller this tick.
     prediction_ok : bool
-        The reliability rule allows every axis (False: some axis ramps to rest because its
-        prediction is worse than standing still).
+        The reliability rule allows every axis whose target moves (False: some moving axis
+        holds the couch because its prediction is worse than standing still). An axis whose
+        target hardly moves (``ReliabilityParams.min_motion_mm``) has nothing to compensate
+        and does not count.
     error_estimate_mm : dict of str to float
         Residual error as the system measures it: the latest tracker sample plus the couch
         position at the time of that sample (NaN while the marker is lost).
@@ -384,6 +386,7 @@ class CouchChain:
         self._couch_history = np.zeros((tracker_delay + 1, len(axes)))  # ring buffer
         self._newest = 0
         self._fault = False
+        self._still_mm = ReliabilityParams().min_motion_mm
 
     def predictors_in_use(self) -> dict[str, str]:
         """Per axis: the predictor steering it now."""
@@ -433,6 +436,8 @@ class CouchChain:
             axes=ticks,
             beam_on=beam_on,
             compensating=any(t.compensating for t in ticks.values()),
-            prediction_ok=all(t.prediction_ok for t in ticks.values()),
+            prediction_ok=all(
+                t.prediction_ok for t in ticks.values() if not t.target_motion_mm < self._still_mm
+            ),
             error_estimate_mm=dict(zip(self.axes, error.tolist(), strict=True)),
         )

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import queue
 import sys
 import threading
@@ -31,9 +32,15 @@ from server.hardware.base import AppliedCommand, Drive, DriveCommand, DriveReadi
 from server.loop_stats import LoopStats
 from server.retune import ChainInput, InputHistory, replay, warm_chain
 
-SPIN_S = 0.0015
-"""The loop sleeps until this long (s) before a deadline, then spins: event-loop timers are
-only good to about 1 ms (tech notes)."""
+EVENT_LOOP_MARGIN_S = 0.002
+"""The loop waits on its event loop (where I/O of the drive and source is served) until
+this long (s) before a deadline: event-loop timers are only good to about 1 ms (tech
+notes)."""
+
+SPIN_S = 0.0006
+"""Then it sleeps the thread (which frees the interpreter for the HTTP threads) until this
+long (s) before the deadline, and spins the rest: enough to cover the interpreter's switch
+interval (``SWITCH_INTERVAL_S``) when it wakes."""
 
 MISSES_IN_A_ROW_FAULT = 3
 """Consecutive missed ticks that latch a ``deadline_miss`` fault."""
@@ -42,6 +49,12 @@ SWITCH_INTERVAL_S = 0.0005
 """Interpreter thread switch interval (s) while the loop runs: a loop thread that wakes must
 get the interpreter back from the HTTP threads within a fraction of a millisecond, not the
 default 5 ms."""
+
+REALTIME_PRIORITY = 10
+"""SCHED_FIFO priority (1–99) the loop thread asks for, so that other processes on the
+machine cannot preempt it for a time slice (tens of ms on a busy machine, measured); needs
+root or CAP_SYS_NICE. Without it the loop runs at normal priority and says so in
+``/api/status`` (``loop.realtime``)."""
 
 STOP_TIMEOUT_S = 5.0
 """Longest ramp to rest on shutdown before the drive is disabled regardless (s)."""
@@ -119,6 +132,16 @@ def new_event_loop() -> asyncio.AbstractEventLoop:
     except ImportError:
         return asyncio.new_event_loop()
     return uvloop.new_event_loop()
+
+
+def request_realtime_priority() -> bool:
+    """Put the calling thread under SCHED_FIFO at ``REALTIME_PRIORITY``; False where the
+    system does not allow it."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+    except (AttributeError, PermissionError, OSError):
+        return False
+    return True
 
 
 class ControlLoop:
@@ -241,6 +264,7 @@ class ControlLoop:
     # --- the loop thread ------------------------------------------------------------------
 
     def _thread_main(self) -> None:
+        self.stats.realtime = request_realtime_priority()
         loop = new_event_loop()
         try:
             loop.run_until_complete(self._run())
@@ -287,10 +311,14 @@ class ControlLoop:
 
     @staticmethod
     async def _sleep_until(deadline: float) -> float:
-        """Sleep, then spin, until ``deadline`` (perf-counter s); returns the wake-up time."""
-        remaining = deadline - time.perf_counter() - SPIN_S
+        """Wait on the event loop, sleep the thread, then spin until ``deadline``
+        (perf-counter s); returns the wake-up time."""
+        remaining = deadline - time.perf_counter() - EVENT_LOOP_MARGIN_S
         if remaining > 0:
             await asyncio.sleep(remaining)
+        remaining = deadline - time.perf_counter() - SPIN_S
+        if remaining > 0:
+            time.sleep(remaining)
         now = time.perf_counter()
         while now < deadline:
             now = time.perf_counter()

@@ -27,6 +27,7 @@ class LoopStats:
         self._step_ms = np.zeros(window)
         self._lock = threading.Lock()
         self.ticks = 0
+        self.realtime = False
         self.deadline_misses = 0
         self.consecutive_misses = 0
         self.jitter_max_ms = 0.0
@@ -56,7 +57,8 @@ class LoopStats:
         self._last = now_s
 
     def snapshot(self) -> dict[str, float | int]:
-        """The contract's ``loop`` figures plus maxima since start (ms, Hz)."""
+        """The contract's ``loop`` figures plus maxima since start (ms, Hz) and whether the
+        loop thread runs at real-time priority."""
         with self._lock:
             n = min(self.ticks, len(self._jitter_ms))
             jitter = self._jitter_ms[:n].copy()
@@ -71,4 +73,5 @@ class LoopStats:
             "step_p99_ms": float(np.percentile(step, 99)) if n else 0.0,
             "step_max_ms": self.step_max_ms,
             "window_ticks": n,
+            "realtime": self.realtime,
         }
