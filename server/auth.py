@@ -24,7 +24,7 @@ from pathlib import Path
 from pwdlib import PasswordHash
 from pwdlib.hashers.argon2 import Argon2Hasher
 
-from server.database import connect
+from server.database import connect, insert_audit
 
 MIN_PASSWORD_LENGTH = 10
 """Characters a new password needs at least."""
@@ -156,8 +156,8 @@ class UserStore:
         with self._lock:
             self._conn.close()
 
-    def add(self, name: str, role: Role, password: str) -> User:
-        """Create a user.
+    def add(self, name: str, role: Role, password: str, by: str = "cli") -> User:
+        """Create a user; the audit trail records who (``by``) added whom with which role.
 
         Raises
         ------
@@ -175,6 +175,7 @@ class UserStore:
                     "INSERT INTO users (name, role, password_hash, created_at) VALUES (?, ?, ?, ?)",
                     (name, role.label, password_hash, created_at),
                 )
+                insert_audit(conn, by, "user.add", name, None, {"role": role.label})
         except sqlite3.IntegrityError:
             raise UserError(f"name: user {name!r} already exists") from None
         return User(name, role)
@@ -271,7 +272,7 @@ def create_first_admin(store: UserStore) -> str | None:
     if store.count():
         return None
     password = secrets.token_urlsafe(12)
-    store.add("admin", Role.PHYSICIST, password)
+    store.add("admin", Role.PHYSICIST, password, by="system")
     return password
 
 

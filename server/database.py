@@ -7,8 +7,11 @@ WAL mode, so the log writer commits while the API reads. Every connection is ope
 
 from __future__ import annotations
 
+import json
 import sqlite3
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 DATABASE_FILE = "couchtrack.sqlite3"
 
@@ -77,3 +80,25 @@ def connect(path: Path) -> sqlite3.Connection:
     conn.execute("PRAGMA foreign_keys=ON")
     conn.executescript(SCHEMA)
     return conn
+
+
+def now_iso() -> str:
+    """The current time, ISO 8601 UTC with milliseconds (the database's time format)."""
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def insert_audit(
+    conn: sqlite3.Connection,
+    user: str,
+    action: str,
+    target: str,
+    old: Any,
+    new: Any,
+    session_id: int | None = None,
+) -> None:
+    """Append one audit entry (who, now, what, old, new); ``old`` and ``new`` JSON-encoded."""
+    conn.execute(
+        "INSERT INTO audit (at, user, action, target, old, new, session_id)"
+        " VALUES (?, ?, ?, ?, ?, ?, ?)",
+        (now_iso(), user, action, target, json.dumps(old), json.dumps(new), session_id),
+    )

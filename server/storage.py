@@ -18,12 +18,12 @@ import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
 from control_core.profile import AXES
-from server.database import connect
+from server.database import connect, insert_audit, now_iso
 from server.log_format import TICK_FIELDS, log_header
 
 logger = logging.getLogger(__name__)
@@ -181,11 +181,6 @@ def _format_line(row: Sequence[float], t0: float) -> str:
     return ",".join(fields)
 
 
-def _now() -> str:
-    """The current time, ISO 8601 UTC to the millisecond."""
-    return datetime.now(UTC).isoformat(timespec="milliseconds")
-
-
 @contextmanager
 def _transaction(conn: sqlite3.Connection) -> Iterator[None]:
     """One write transaction on an autocommit connection; rolled back on any error."""
@@ -197,23 +192,6 @@ def _transaction(conn: sqlite3.Connection) -> Iterator[None]:
         if conn.in_transaction:
             conn.execute("ROLLBACK")
         raise
-
-
-def _insert_audit(
-    conn: sqlite3.Connection,
-    user: str,
-    action: str,
-    target: str,
-    old: Any,
-    new: Any,
-    session_id: int | None,
-) -> None:
-    """Append one audit entry; ``old`` and ``new`` are JSON-encoded."""
-    conn.execute(
-        "INSERT INTO audit (at, user, action, target, old, new, session_id)"
-        " VALUES (?, ?, ?, ?, ?, ?, ?)",
-        (_now(), user, action, target, json.dumps(old), json.dumps(new), session_id),
-    )
 
 
 def _audit_entry(row: sqlite3.Row) -> dict:
@@ -354,12 +332,12 @@ class Recorder:
                 "SELECT id, started_at FROM sessions WHERE status = 'recording' ORDER BY id"
             ).fetchall()
             for row in rows:
-                stopped = _last_row_time(conn, row["id"], row["started_at"]) or _now()
+                stopped = _last_row_time(conn, row["id"], row["started_at"]) or now_iso()
                 conn.execute(
                     "UPDATE sessions SET status = 'interrupted', stopped_at = ? WHERE id = ?",
                     (stopped, row["id"]),
                 )
-                _insert_audit(
+                insert_audit(
                     conn,
                     "system",
                     "session.interrupted",
@@ -406,7 +384,7 @@ class Recorder:
                     " VALUES (?, 'recording', ?, ?, ?, ?, ?, ?, ?, ?)",
                     (
                         label,
-                        _now(),
+                        now_iso(),
                         user,
                         profile_name,
                         profile_json,
@@ -422,7 +400,7 @@ class Recorder:
                     "drive": drive,
                     "source": source,
                 }
-                _insert_audit(
+                insert_audit(
                     conn, user, "session.start", f"session/{session_id}", None, new, session_id
                 )
             self._active = _Recording(session_id)
@@ -479,7 +457,7 @@ class Recorder:
     def _stop_locked(self, user: str, clean: bool) -> SessionInfo:
         """``stop_session`` with ``self._lock`` held and a session active."""
         recording, self._active = self._active, None
-        marker = _Close(recording, "clean" if clean else "interrupted", _now())
+        marker = _Close(recording, "clean" if clean else "interrupted", now_iso())
         self._wake.set()
         try:
             self._queue.put(marker, timeout=STOP_TIMEOUT_S)
@@ -491,7 +469,7 @@ class Recorder:
         info = self.session(recording.session_id)
         new = {"status": info.status, "rows": info.rows, "rows_lost": info.rows_lost}
         with self._db_lock:
-            _insert_audit(
+            insert_audit(
                 self._api_conn(),
                 user,
                 "session.stop",
@@ -664,7 +642,7 @@ class Recorder:
         ``old`` and ``new`` must be JSON-serialisable. Thread-safe.
         """
         with self._db_lock:
-            _insert_audit(self._api_conn(), user, action, target, old, new, self.active_session_id)
+            insert_audit(self._api_conn(), user, action, target, old, new, self.active_session_id)
 
     def iter_log_csv(self, session_id: int, chunk_rows: int = 2000) -> Iterator[str]:
         """Stream a session's log as CSV text: the header line, then chunks of rows.

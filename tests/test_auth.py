@@ -242,3 +242,10 @@ def test_parallel_guesses_cannot_exceed_the_limit(store):
     with ThreadPoolExecutor(max_workers=8) as pool:
         outcomes = list(pool.map(guess, range(8)))
     assert (outcomes.count(LoginFailed), outcomes.count(LockedOut)) == (MAX_FAILURES, 3)
+
+
+def test_adding_a_user_is_audited(store, db_path):
+    store.add("carol", Role.OPERATOR, "a-long-password", by="admin")
+    with sqlite3.connect(db_path) as conn:
+        rows = conn.execute("SELECT user, action, target, old, new FROM audit").fetchall()
+    assert rows == [("admin", "user.add", "carol", "null", '{"role": "operator"}')]
