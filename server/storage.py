@@ -611,6 +611,24 @@ class Recorder:
             raise SessionNotFound(f"no session {session_id}")
         return _session_info(row)
 
+    def session_setup(self, session_id: int) -> dict:
+        """The profile and the tuning a session started with, decoded:
+        ``{"profile": {...}, "tuning_at_start": {...}}``; raises ``SessionNotFound``."""
+        with self._db_lock:
+            row = (
+                self._api_conn()
+                .execute(
+                    "SELECT profile_json, tuning_json FROM sessions WHERE id = ?", (session_id,)
+                )
+                .fetchone()
+            )
+        if row is None:
+            raise SessionNotFound(f"no session {session_id}")
+        return {
+            "profile": json.loads(row["profile_json"]),
+            "tuning_at_start": json.loads(row["tuning_json"]),
+        }
+
     def session_audit(self, session_id: int) -> list[dict]:
         """The audit entries of one session, oldest first; raises ``SessionNotFound``.
 

@@ -246,8 +246,11 @@ def test_session_metadata_records_profile_and_tuning_history(live):
     ]
     live.client.put("/api/tuning", json={"axes": {"vert": {"r": 12.0}}}, headers=headers)
     live.client.post(f"/api/sessions/{session_id}/stop", headers=headers)
+    current = live.client.get("/api/tuning", headers=headers).json()
     meta = live.client.get(f"/api/sessions/{session_id}", headers=headers).json()
-    assert meta["profile_name"] == "elekta-precise-clinical"
+    assert meta["profile_name"] == meta["profile"]["name"] == "elekta-precise-clinical"
+    assert meta["tuning_at_start"]["axes"]["lat"] == current["axes"]["lat"]
+    assert meta["tuning_at_start"]["axes"]["vert"]["r"] != 12.0
     tuning = [e for e in meta["audit"] if e["action"] == "tuning"]
     assert tuning and tuning[0]["new"] == {"axes.vert.r": 12.0}
 

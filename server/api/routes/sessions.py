@@ -63,10 +63,15 @@ def runtime_session(runtime, session_id: int) -> dict:
 
 @router.get("/api/sessions/{session_id}", responses={404: {}})
 def get_session(runtime: RuntimeDep, _: Viewer, session_id: int) -> dict:
-    """Metadata (profile, tuning at start, start, stop, clean or interrupted, statistics) and
-    the session's audit trail (tuning history and every other change)."""
+    """Metadata (start, stop, clean or interrupted, statistics), the profile and the tuning
+    it started with, and the session's audit trail (tuning history and every other
+    change)."""
     info = runtime_session(runtime, session_id)
-    return {**info, "audit": runtime.recorder.session_audit(session_id)}
+    return {
+        **info,
+        **runtime.recorder.session_setup(session_id),
+        "audit": runtime.recorder.session_audit(session_id),
+    }
 
 
 @router.get(
