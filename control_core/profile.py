@@ -175,7 +175,7 @@ class Pid(_Frozen):
 
 class AxisTuning(_Frozen):
     q: float = Field(ge=0, le=1e6)
-    r: float = Field(gt=0, le=1e6)
+    r: float = Field(ge=1e-6, le=1e6)
 
 
 class Gating(_Frozen):

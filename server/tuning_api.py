@@ -27,7 +27,7 @@ class _Strict(BaseModel):
 
 class AxisPatch(_Strict):
     q: float | None = Field(None, ge=0, le=1e6, description="tracking weight Q (≥ 0)")
-    r: float | None = Field(None, gt=0, le=1e6, description="control weight R (> 0)")
+    r: float | None = Field(None, ge=1e-6, le=1e6, description="control weight R (≥ 1e-6)")
 
 
 class PredictorPatch(_Strict):
