@@ -215,6 +215,45 @@ class Tuning(_Frozen):
         return self
 
 
+class DriveMap(_Frozen):
+    """The couch drive's analog I/O front end on Modbus TCP (DESIGN.md's default map).
+
+    Velocity requests are int16 in ``velocity_counts_per_v`` (mV); potentiometer voltages
+    int32 in ``position_counts_per_v`` (µV), high word first, in two input registers from
+    the address given.
+    """
+
+    unit_id: int = Field(1, ge=0, le=247)
+    coil_enable: int = Field(0, ge=0)
+    coil_beam_permit: int = Field(1, ge=0)
+    holding_velocity: tuple[int, int, int] = (0, 1, 2)
+    holding_heartbeat: int = Field(3, ge=0)
+    input_fine: tuple[int, int, int] = (0, 2, 4)
+    input_coarse: tuple[int, int, int] = (6, 8, 10)
+    input_status: int = Field(12, ge=0)
+    input_counter: int = Field(13, ge=0)
+    velocity_counts_per_v: float = Field(1000.0, gt=0)
+    position_counts_per_v: float = Field(1e6, gt=0)
+    timeout_s: float = Field(0.008, gt=0, le=0.02)
+    """Longest wait for one Modbus exchange (s): well inside one tick."""
+    max_failures: int = Field(3, ge=1, le=50)
+    """Failed exchanges in a row that make ``drive_comm_lost``."""
+    watchdog_s: float = Field(0.1, gt=0, le=1)
+    """The drive's own watchdog: velocity zeroed when the heartbeat stops changing this long."""
+    coarse_tolerance_mm: float = Field(2.0, gt=0)
+    """Largest disagreement between the fine and the coarse potentiometer (mm)."""
+
+
+class Tracker(_Frozen):
+    """The tracking system's OpenIGTLink stream."""
+
+    device_name: str = Field("TargetToCouch", min_length=1, max_length=20)
+    max_speed_mm_s: float = Field(200.0, gt=0, le=5000)
+    """A sample implying a faster target motion than this is rejected as a jump (mm/s)."""
+    silence_s: float = Field(0.2, gt=0, le=5)
+    """No sample for this long is marker loss (s)."""
+
+
 class Profile(_Frozen):
     name: str
     description: str = ""
@@ -231,6 +270,8 @@ class Profile(_Frozen):
     cv_kalman: CvKalman
     pid: Pid
     predictors: dict[str, dict[str, float | int | bool | str | list[str]]] = {}
+    drive: DriveMap = DriveMap()
+    tracker: Tracker = Tracker()
     tuning: Tuning
 
     @model_validator(mode="after")
