@@ -61,6 +61,8 @@ class AxisTick:
     ----------
     u_v : float
         Controller output, linear domain (V, relative to zero motion); 0 when not compensating.
+    u_limited_v : float
+        The command after the interlocks (range of motion, velocity, acceleration; V).
     drive_v : float
         Absolute voltage requested from the drive, after the dead-zone inverse and limits.
     predicted_mm : float
@@ -88,6 +90,7 @@ class AxisTick:
     """
 
     u_v: float
+    u_limited_v: float
     drive_v: float
     predicted_mm: float
     reference_mm: float
@@ -281,20 +284,22 @@ class AxisChain:
         else:
             u, solver_ok, fallback, exhausted = self._toward_rest(), True, False, False
 
-        drive_rel = self._limit(self._compensator.apply(u), measured_mm)
-        u_effective = u if drive_rel != 0.0 else 0.0
+        u_limited = self._limit(u, measured_mm)
+        drive_rel = self._clip_to_interface(self._compensator.apply(u_limited))
+        u_effective = u_limited if drive_rel != 0.0 else 0.0
         torque = self._torque_of(u_effective, position, velocity, pending)
         violation = not self._interface.rel_min <= drive_rel <= self._interface.rel_max or abs(
             torque
         ) > self._torque.t_max * (1 + self._TORQUE_TOLERANCE)
         pending[:-1] = pending[1:]
         pending[-1] = u_effective
-        self._u_prev = u
+        self._u_prev = u_limited
         self._latency.update(u_effective, measured_mm, sample_mm)
         if self._retimer is not None and self._retimer.step(self._latency.estimate):
             self._set_leads(self._retimer.delay)
         return AxisTick(
             u_v=u,
+            u_limited_v=u_limited,
             drive_v=self._interface.v_zero + drive_rel,
             predicted_mm=predicted_now,
             reference_mm=float(reference[0]),
@@ -320,13 +325,24 @@ class AxisChain:
         u = self._u_prev
         return u - math.copysign(min(abs(u), self._ramp_v), u)
 
-    def _limit(self, drive_rel: float, measured_mm: float) -> float:
-        """Range of motion first (no request further out past a range end), then the
-        interface's voltage range."""
+    def _limit(self, u: float, measured_mm: float) -> float:
+        """The interlocks on a command (linear domain, V), in this order: range of motion (no
+        request further out past a range end), velocity (the interface's range), then
+        acceleration (at most ``interface.max_acceleration_mm_s2`` from the last command)."""
         lo, hi = self._range
-        if (measured_mm >= hi and drive_rel > 0) or (measured_mm <= lo and drive_rel < 0):
-            return 0.0
+        if (measured_mm >= hi and u > 0) or (measured_mm <= lo and u < 0):
+            u = 0.0
+        u = min(max(u, self._interface.rel_min), self._interface.rel_max)
+        return min(max(u, self._u_prev - self._ramp_v), self._u_prev + self._ramp_v)
+
+    def _clip_to_interface(self, drive_rel: float) -> float:
+        """The dead-zone inverse's output kept inside the interface's voltage range."""
         return min(max(drive_rel, self._interface.rel_min), self._interface.rel_max)
+
+    @property
+    def marker_lost(self) -> bool:
+        """The marker has not been seen for longer than ``model.marker_hold_s``."""
+        return self._unseen > self._marker_hold
 
     def _torque_of(self, u: float, position: float, velocity: float, pending: np.ndarray) -> float:
         """Torque-constraint value of command u, with the velocity predicted (through the
@@ -351,13 +367,16 @@ class TickOutput:
     compensating : bool
         At least one axis is driven by its controller this tick.
     prediction_ok : bool
-        The reliability rule allows every axis whose target moves (False: some moving axis
-        holds the couch because its prediction is worse than standing still). An axis whose
-        target hardly moves (``ReliabilityParams.min_motion_mm``) has nothing to compensate
-        and does not count.
+        Some axis' target moves and the reliability rule allows every axis whose target
+        moves (False: nothing moves yet, or some moving axis holds the couch because its
+        prediction is worse than standing still). An axis whose target hardly moves
+        (``ReliabilityParams.min_motion_mm``) has nothing to compensate and does not count.
     error_estimate_mm : dict of str to float
         Residual error as the system measures it: the latest tracker sample plus the couch
         position at the time of that sample (NaN while the marker is lost).
+    marker_lost : bool
+        The marker has been lost for longer than ``model.marker_hold_s``: the couch ramps to
+        rest.
     """
 
     axes: dict[str, AxisTick]
@@ -365,6 +384,7 @@ class TickOutput:
     compensating: bool
     prediction_ok: bool
     error_estimate_mm: dict[str, float]
+    marker_lost: bool
 
 
 class CouchChain:
@@ -387,6 +407,11 @@ class CouchChain:
         self._newest = 0
         self._fault = False
         self._still_mm = ReliabilityParams().min_motion_mm
+
+    def _prediction_ok(self, ticks: dict[str, AxisTick]) -> bool:
+        """Some axis moves, and the rule allows every axis that moves."""
+        moving = [t for t in ticks.values() if not t.target_motion_mm < self._still_mm]
+        return bool(moving) and all(t.prediction_ok for t in moving)
 
     def predictors_in_use(self) -> dict[str, str]:
         """Per axis: the predictor steering it now."""
@@ -436,8 +461,7 @@ class CouchChain:
             axes=ticks,
             beam_on=beam_on,
             compensating=any(t.compensating for t in ticks.values()),
-            prediction_ok=all(
-                t.prediction_ok for t in ticks.values() if not t.target_motion_mm < self._still_mm
-            ),
+            prediction_ok=self._prediction_ok(ticks),
             error_estimate_mm=dict(zip(self.axes, error.tolist(), strict=True)),
+            marker_lost=any(c.marker_lost for c in self._chains.values()),
         )

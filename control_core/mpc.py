@@ -176,6 +176,7 @@ class MpcParams:
             theta2=torque.theta2,
             theta3=torque.theta3,
             t_max=torque.t_max,
+            max_iter=profile.solver.max_iter,
         )
 
 

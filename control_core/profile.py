@@ -254,6 +254,14 @@ class Tracker(_Frozen):
     """No sample for this long is marker loss (s)."""
 
 
+class Solver(_Frozen):
+    """OSQP settings of the MPC."""
+
+    max_iter: int = Field(4000, ge=1, le=100_000)
+    """Iteration limit; a solve that reaches it counts as failed (then the shifted plan is
+    used for a few ticks, then ``solver_failure`` latches)."""
+
+
 class Profile(_Frozen):
     name: str
     description: str = ""
@@ -270,6 +278,7 @@ class Profile(_Frozen):
     cv_kalman: CvKalman
     pid: Pid
     predictors: dict[str, dict[str, float | int | bool | str | list[str]]] = {}
+    solver: Solver = Solver()
     drive: DriveMap = DriveMap()
     tracker: Tracker = Tracker()
     tuning: Tuning

@@ -40,7 +40,8 @@ class SimulationRun:
     velocity_mm_s : ndarray (n, m)
         True couch velocity.
     violation : ndarray of bool (n, m)
-    beam_on, compensating, target_seen, prediction_ok : ndarray of bool (n,)
+    beam_on, compensating, target_seen, prediction_ok, fault : ndarray of bool (n,)
+        ``fault``: the chain's controller fault is latched (solver out of fallback).
     latency : dict
         Per axis at the end of the run: (latency compensated, s; online estimate).
     """
@@ -62,6 +63,7 @@ class SimulationRun:
     compensating: np.ndarray
     target_seen: np.ndarray
     prediction_ok: np.ndarray
+    fault: np.ndarray
     latency: dict[str, tuple[float, LatencyEstimate]] = field(default_factory=dict)
     solver_failures: int = field(default=0)
 
@@ -106,6 +108,7 @@ def run_simulation(
     compensating = np.zeros(n, dtype=bool)
     seen = np.zeros(n, dtype=bool)
     prediction_ok = np.zeros(n, dtype=bool)
+    fault = np.zeros(n, dtype=bool)
     failures = 0
     measured = np.array([p.read() for p in plants])
     for k in range(n):
@@ -127,6 +130,7 @@ def run_simulation(
         rec["drive"][k] = drive
         beam_on[k], compensating[k], seen[k] = out.beam_on, out.compensating, visible
         prediction_ok[k] = out.prediction_ok
+        fault[k] = chain.faulted
         in_flight.append(drive)
         acting = in_flight.pop(0)
         measured = np.array([p.step(float(v)) for p, v in zip(plants, acting, strict=True)])
@@ -149,6 +153,7 @@ def run_simulation(
         compensating=compensating,
         target_seen=seen,
         prediction_ok=prediction_ok,
+        fault=fault,
         latency=chain.latency(),
         solver_failures=failures,
     )

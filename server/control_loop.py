@@ -99,14 +99,17 @@ def log_row(
     reading: DriveReading,
     sample: np.ndarray | None,
     applied: AppliedCommand,
+    fault: bool,
 ) -> tuple[float, ...]:
-    """The tick's session-log row (``server.log_format.log_header()`` order)."""
+    """The tick's session-log row (``server.log_format.log_header()`` order); the beam
+    column is the permit the drive applied."""
     row = [
         t_s,
-        float(out.beam_on and applied.beam_permit),
+        float(applied.beam_permit),
         float(out.compensating),
         float(sample is not None),
         float(out.prediction_ok),
+        float(fault),
     ]
     for i, axis in enumerate(AXES):
         tick = out.axes[axis]
@@ -348,6 +351,8 @@ class ControlLoop:
         out = chain.step(reading.position_mm, sample, run)
         if chain.faulted:
             self._fault("solver_failure", "the controller found no solution beyond its fallback")
+        if out.marker_lost and self._enabled:
+            self._fault("marker_lost", "the target marker was lost beyond the hold time")
         velocity = np.array([out.axes[a].drive_v for a in AXES])
         moving = bool(np.any(velocity != self.profile.interface.v_zero))
         self._moving = moving
@@ -358,12 +363,12 @@ class ControlLoop:
         )
         applied = await self.drive.write(command, t_s)
         if not applied.ok:
-            self._fault("drive_error", f"drive write failed: {applied.error}")
+            self.stats.drive_errors += 1
         self._history.append(ChainInput(self._seq, reading.position_mm, sample, run))
         self._seq += 1
         record = TickRecord(
             tick=k,
-            row=log_row(t_s, out, reading, sample, applied),
+            row=log_row(t_s, out, reading, sample, applied, self.faults.active),
             enabled=run,
             faults=tuple(f.code for f in self.faults.faults()),
             predictors=chain.predictors_in_use(),
@@ -375,7 +380,9 @@ class ControlLoop:
         return not moving
 
     def _check_drive(self, reading: DriveReading) -> None:
+        """Latch what the drive reports as a fault; a single failed exchange is only counted
+        (the drive itself reports ``drive_comm_lost`` when failures persist)."""
         if not reading.ok:
-            self._fault("drive_error", f"drive read failed: {reading.error}")
+            self.stats.drive_errors += 1
         for code in reading.faults:
             self._fault(code, f"the drive reports {code.replace('_', ' ')}")

@@ -4,9 +4,17 @@ from __future__ import annotations
 
 from control_core.profile import AXES
 
-TICK_FIELDS: tuple[str, ...] = ("t", "beam_on", "compensating", "target_seen", "prediction_ok")
+TICK_FIELDS: tuple[str, ...] = (
+    "t",
+    "beam_on",
+    "compensating",
+    "target_seen",
+    "prediction_ok",
+    "fault",
+)
 """Per-tick columns: time (s), beam permit (0/1), compensating (0/1), marker seen (0/1),
-prediction reliable on every axis (0/1; see ``control_core.reliability``)."""
+prediction reliable on every moving axis (0/1; see ``control_core.reliability``), a fault
+latched (0/1; which one is in the audit trail and ``/api/status``)."""
 
 AXIS_FIELDS: tuple[str, ...] = (
     "target_mm",

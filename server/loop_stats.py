@@ -28,6 +28,7 @@ class LoopStats:
         self._lock = threading.Lock()
         self.ticks = 0
         self.realtime = False
+        self.drive_errors = 0
         self.deadline_misses = 0
         self.consecutive_misses = 0
         self.jitter_max_ms = 0.0
@@ -74,4 +75,5 @@ class LoopStats:
             "step_max_ms": self.step_max_ms,
             "window_ticks": n,
             "realtime": self.realtime,
+            "drive_errors": self.drive_errors,
         }

@@ -19,8 +19,9 @@ from server.hardware.factory import make_drive, make_source
 from server.log_format import log_header
 from server.profiles import load_profile
 from server.scene import CouchScene, Frame, frame_from_row
+from server.session_report import read_log, session_latency
 from server.settings import ServeSettings
-from server.storage import Recorder
+from server.storage import Recorder, SessionInfo
 from server.telemetry import TelemetryHub
 from server.tuning_api import TuningPatch, TuningRejected, apply_patch, changes, view_of
 
@@ -64,6 +65,7 @@ class Runtime:
         self.loop.on_fault = self._audit_fault
         self.scene = CouchScene(self.profile, host=settings.host, port=settings.viser_port)
         self.interrupted_sessions: list[int] = []
+        self.last_session_latency: dict | None = None
 
     def _record(self, record) -> None:
         self.recorder.record(record.row)
@@ -125,6 +127,25 @@ class Runtime:
             self.recorder.audit(user.name, "compensation", "enabled", was, enabled)
         return cleared
 
+    def stop_session(self, user: User) -> SessionInfo:
+        """Stop recording, then measure the session's latency (``server.session_report``) and
+        keep it in the session's statistics.
+
+        Raises
+        ------
+        StorageError
+            If no session is recording.
+        """
+        info = self.recorder.stop_session(user.name)
+        header, values = read_log("".join(self.recorder.iter_log_csv(info.id)))
+        report = session_latency(
+            header, values, self.profile.ts_s, self.profile.model.tracker_delay_s
+        )
+        if report is None:
+            return info
+        self.last_session_latency = {"session": info.id, "axes": report}
+        return self.recorder.add_session_stats(info.id, "latency", report)
+
     def start_session(self, label: str, user: User) -> int:
         profile = self.profile
         return self.recorder.start_session(
@@ -166,6 +187,7 @@ class Runtime:
             },
             "faults": [f.to_json() for f in self.loop.faults.faults()],
             "session": self.recorder.active_session_id,
+            "session_latency": self.last_session_latency,
             "rows_lost": self.recorder.rows_lost,
             "telemetry": {
                 "clients": self.telemetry.clients,

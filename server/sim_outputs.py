@@ -37,6 +37,7 @@ def log_table(run: SimulationRun) -> np.ndarray:
         run.compensating,
         run.target_seen,
         run.prediction_ok,
+        run.fault,
     ]
     for axis in AXES:
         for field in AXIS_FIELDS:

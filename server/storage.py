@@ -611,6 +611,17 @@ class Recorder:
             raise SessionNotFound(f"no session {session_id}")
         return _session_info(row)
 
+    def add_session_stats(self, session_id: int, key: str, value: Any) -> SessionInfo:
+        """Store one more figure (JSON-serialisable) under ``stats[key]`` of a finished
+        session; raises ``SessionNotFound``."""
+        info = self.session(session_id)
+        stats = {**info.stats, key: value}
+        with self._db_lock:
+            self._api_conn().execute(
+                "UPDATE sessions SET stats_json = ? WHERE id = ?", (json.dumps(stats), session_id)
+            )
+        return self.session(session_id)
+
     def session_setup(self, session_id: int) -> dict:
         """The profile and the tuning a session started with, decoded:
         ``{"profile": {...}, "tuning_at_start": {...}}``; raises ``SessionNotFound``."""

@@ -32,7 +32,7 @@ def frame_of(record: TickRecord) -> dict:
         name: None if isinstance(v, float) and math.isnan(v) else v
         for name, v in zip(_HEADER, record.row, strict=True)
     }
-    for flag in ("beam_on", "compensating", "target_seen", "prediction_ok"):
+    for flag in ("beam_on", "compensating", "target_seen", "prediction_ok", "fault"):
         frame[flag] = bool(frame[flag])
     frame["tick"] = record.tick
     frame["enabled"] = record.enabled

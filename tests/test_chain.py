@@ -90,12 +90,41 @@ def test_disabled_chain_requests_no_motion(profile):
             assert tick.u_v == 0.0 and tick.drive_v == profile.interface.v_zero
 
 
-def test_range_limit_blocks_motion_further_out(profile):
+def test_interlocks_apply_range_then_velocity_then_acceleration(profile):
     chain = AxisChain(profile, profile.tuning, "long")
     lo, hi = profile.axes["long"].range_mm
+    ramp = profile.interface.max_acceleration_mm_s2 * profile.ts_s / profile.model.gain_mm_s_per_v
     assert chain._limit(1.0, hi + 1.0) == 0.0 and chain._limit(-1.0, lo - 1.0) == 0.0
-    assert chain._limit(-1.0, hi + 1.0) == -1.0 and chain._limit(1.0, lo - 1.0) == 1.0
-    assert chain._limit(5.0, 0.0) == profile.interface.rel_max  # then the interface range
+    assert chain._limit(-1.0, hi + 1.0) == -ramp  # inward is allowed, within the ramp
+    chain._u_prev = profile.interface.rel_max
+    assert chain._limit(5.0, 0.0) == profile.interface.rel_max  # velocity: the interface
+    assert chain._limit(1.0, hi + 1.0) == profile.interface.rel_max - ramp  # range, ramped
+
+
+def test_commands_never_change_faster_than_the_acceleration_limit(profile):
+    """A 20 mm target jump: the controller asks for a step, the interlocks ramp it."""
+    interface = with_changes(profile.interface, "test", max_acceleration_mm_s2=100.0)
+    profile = profile.model_copy(update={"interface": interface})
+    ramp = 100.0 * profile.ts_s / profile.model.gain_mm_s_per_v
+    chain = CouchChain(profile, with_changes(profile.tuning, "test", predictor="none"), ("long",))
+    limited, requested = [], []
+    for k in range(400):
+        target = np.array([0.0 if k < 200 else 20.0])
+        tick = chain.step(np.zeros(1), target, True).axes["long"]
+        limited.append(tick.u_limited_v)
+        requested.append(tick.u_v)
+    assert np.abs(np.diff(requested)).max() > ramp  # the limit was needed ...
+    assert np.abs(np.diff(limited)).max() <= ramp + 1e-12  # ... and held
+
+
+def test_marker_lost_beyond_the_hold_time(profile):
+    chain = CouchChain(profile, profile.tuning, ("long",))
+    hold = profile.samples(profile.model.marker_hold_s)
+    for _ in range(50):
+        chain.step(np.zeros(1), np.array([1.0]), True)
+    flags = [chain.step(np.zeros(1), None, True).marker_lost for _ in range(hold + 1)]
+    assert flags == [False] * hold + [True]
+    assert not chain.step(np.zeros(1), np.array([1.0]), True).marker_lost
 
 
 class _Exhausted:

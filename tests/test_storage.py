@@ -16,17 +16,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from server.log_format import log_header
+from server.log_format import TICK_FIELDS, log_header
 from server.storage import Recorder, SessionActive, SessionNotFound
 
 HEADER = log_header()
 WIDTH = len(HEADER)
+FLAGS = len(TICK_FIELDS)  # t and the 0/1 columns
 REPO = Path(__file__).resolve().parents[1]
 
 
 def tick(t: float, value: float = 0.0, beam_on: int = 1) -> tuple[float, ...]:
-    """A log row at loop time ``t`` (s): flags beam_on, 1, 1, 1 and every other column ``value``."""
-    return (t, beam_on, 1, 1, 1, *([value] * (WIDTH - 5)))
+    """A log row at loop time ``t`` (s): flags beam_on, 1, 1, 1, 0 and every other column
+    ``value``."""
+    return (t, beam_on, 1, 1, 1, 0, *([value] * (WIDTH - FLAGS)))
 
 
 def start(recorder: Recorder, label: str = "test") -> int:
@@ -62,7 +64,7 @@ def recorder(db: Path):
 def test_round_trip_header_values_and_relative_time(recorder: Recorder):
     session_id = start(recorder)
     assert recorder.active_session_id == session_id
-    row = [100.0, 1, 0, 1, 0, *(1.23456 + i for i in range(WIDTH - 5))]
+    row = [100.0, 1, 0, 1, 0, 1, *(1.23456 + i for i in range(WIDTH - FLAGS))]
     row[HEADER.index("long_predicted_mm")] = math.nan
     recorder.record(row)
     recorder.record(tick(100.02, -0.5, beam_on=0))
@@ -77,11 +79,11 @@ def test_round_trip_header_values_and_relative_time(recorder: Recorder):
     assert rows[0] == HEADER
     assert len(rows) == 4
     first = rows[1]
-    assert first[:5] == ["0.000", "1", "0", "1", "0"]
-    assert first[5] == "1.2346"
-    assert first[6] == "2.2346"
+    assert first[:FLAGS] == ["0.000", "1", "0", "1", "0", "1"]
+    assert first[FLAGS] == "1.2346"
+    assert first[FLAGS + 1] == "2.2346"
     assert first[HEADER.index("long_predicted_mm")] == ""
-    assert rows[2][:6] == ["0.020", "0", "1", "1", "1", "-0.5000"]
+    assert rows[2][: FLAGS + 1] == ["0.020", "0", "1", "1", "1", "0", "-0.5000"]
     assert rows[3][0] == "0.040"
     assert [r[0] for r in rows[1:]] == ["0.000", "0.020", "0.040"]
 
@@ -115,7 +117,7 @@ def test_fifty_hertz_from_a_thread_keeps_every_row(db: Path):
     assert (info.rows, info.rows_lost, rec.rows_lost) == (1000, 0, 0)
     assert len(rows) == 1001
     assert rows[-1][0] == "19.980"
-    assert [float(r[5]) for r in rows[1:]] == [float(k) for k in range(1000)]
+    assert [float(r[FLAGS]) for r in rows[1:]] == [float(k) for k in range(1000)]
 
 
 def test_full_queue_counts_lost_rows_without_blocking(db: Path):
@@ -175,7 +177,7 @@ def test_second_start_and_unknown_ids_raise(recorder: Recorder):
 KILLED_WRITER = """
 import json, os, signal, sys, time
 from pathlib import Path
-from server.log_format import log_header
+from server.log_format import TICK_FIELDS, log_header
 from server.storage import Recorder
 
 rec = Recorder(Path(sys.argv[1]), commit_interval_s=0.25)
@@ -186,7 +188,7 @@ times = []
 start = time.perf_counter()
 while time.perf_counter() - start < 1.5:
     k = len(times)
-    rec.record((k * 0.02, 1, 1, 1, 1, *([float(k)] * (width - 5))))
+    rec.record((k * 0.02, 1, 1, 1, 1, 0, *([float(k)] * (width - len(TICK_FIELDS)))))
     times.append(time.perf_counter())
     time.sleep(0.02)
 now = time.perf_counter()
@@ -220,7 +222,7 @@ def test_sigkill_leaves_an_interrupted_session_with_its_committed_rows(db: Path)
     assert info.stopped_at is not None
     assert killed["old"] <= info.rows <= killed["rows"]
     assert len(rows) - 1 == info.rows
-    assert [float(r[5]) for r in rows[1:]] == [float(k) for k in range(info.rows)]
+    assert [float(r[FLAGS]) for r in rows[1:]] == [float(k) for k in range(info.rows)]
     assert info.stats["axes"]["lat"]["n"] == info.rows
     assert info.duration_s == pytest.approx(float(rows[-1][0]), abs=0.002)
     assert [a["action"] for a in audit] == ["session.start", "session.interrupted"]
@@ -272,7 +274,7 @@ def test_log_streams_in_chunks(recorder: Recorder):
     assert all(chunk.endswith("\n") for chunk in chunks)
     rows = list(csv.reader(io.StringIO("".join(chunks))))
     assert rows[0] == HEADER
-    assert [float(r[5]) for r in rows[1:]] == [float(k) for k in range(25)]
+    assert [float(r[FLAGS]) for r in rows[1:]] == [float(k) for k in range(25)]
 
 
 def test_sessions_newest_first_with_rows_so_far(recorder: Recorder):

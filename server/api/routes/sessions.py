@@ -37,14 +37,15 @@ def start_session(runtime: RuntimeDep, user: Operator, request: SessionRequest) 
 
 @router.post("/api/sessions/{session_id}/stop", responses={404: {}, 409: {}})
 def stop_session(runtime: RuntimeDep, user: Operator, session_id: int) -> dict:
-    """Stop recording (the log is flushed first); 409 if that session is not recording."""
+    """Stop recording (the log is flushed first) and measure the session's latency (in
+    ``stats.latency``); 409 if that session is not recording."""
     if runtime.recorder.active_session_id != session_id:
         runtime_session(runtime, session_id)  # 404 if unknown
         raise HTTPException(
             status.HTTP_409_CONFLICT, detail=f"session {session_id} is not recording"
         )
     try:
-        return runtime.recorder.stop_session(user.name).to_json()
+        return runtime.stop_session(user).to_json()
     except StorageError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
 
