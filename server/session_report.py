@@ -28,9 +28,11 @@ MIN_MOTION_MM = 0.5
 
 def read_log(csv_text: str) -> tuple[list[str], np.ndarray]:
     """Header and values of a session log (empty fields → NaN)."""
-    header = csv_text.split("\n", 1)[0].split(",")
-    values = np.genfromtxt(io.StringIO(csv_text), delimiter=",", skip_header=1, ndmin=2)
-    return header, values
+    header_line, _, body = csv_text.partition("\n")
+    header = header_line.split(",")
+    if not body.strip():
+        return header, np.zeros((0, len(header)))
+    return header, np.genfromtxt(io.StringIO(body), delimiter=",", ndmin=2)
 
 
 def session_latency(
