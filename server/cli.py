@@ -13,6 +13,7 @@ from control_core.chain import ChainConfigError
 from control_core.profile import ProfileError
 from control_core.signals.csv_trajectory import TrajectoryError
 from server.auth import UserError
+from server.emulate_drive_command import add_emulate_drive_parser, run_emulate_drive_command
 from server.hardware.base import HardwareError
 from server.make_trace_command import add_make_trace_parser, run_make_trace_command
 from server.options import BadOption
@@ -30,6 +31,7 @@ COMMANDS = {
     "predict": (add_predict_parser, run_predict_command),
     "make-trace": (add_make_trace_parser, run_make_trace_command),
     "users": (add_users_parser, run_users_command),
+    "emulate-drive": (add_emulate_drive_parser, run_emulate_drive_command),
 }
 
 

@@ -344,7 +344,9 @@ class ControlLoop:
         while not self._commands.empty():
             self._commands.get_nowait()()
         reading = await self.drive.read(t_s)
-        sample = self.source.read(t_s).target_mm
+        source_sample = self.source.read(t_s)
+        self.stats.samples_rejected += source_sample.rejected
+        sample = source_sample.target_mm
         self._check_drive(reading)
         run = self._enabled and not self.faults.active
         chain = self._chain

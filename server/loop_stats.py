@@ -29,6 +29,7 @@ class LoopStats:
         self.ticks = 0
         self.realtime = False
         self.drive_errors = 0
+        self.samples_rejected = 0
         self.deadline_misses = 0
         self.consecutive_misses = 0
         self.jitter_max_ms = 0.0
@@ -76,4 +77,5 @@ class LoopStats:
             "window_ticks": n,
             "realtime": self.realtime,
             "drive_errors": self.drive_errors,
+            "samples_rejected": self.samples_rejected,
         }

@@ -170,7 +170,11 @@ class Runtime:
             "beam": "on" if frame.get("beam_on") else "off",
             "compensating": bool(frame.get("compensating")),
             "enabled": self.loop.enabled,
-            "drive": {"spec": self.settings.drive, "state": self.loop.drive.state},
+            "drive": {
+                "spec": self.settings.drive,
+                "state": self.loop.drive.state,
+                **self.loop.drive.figures(),
+            },
             "source": {"spec": self.settings.source, "target_seen": bool(frame.get("target_seen"))},
             "prediction_ok": bool(frame.get("prediction_ok")),
             "axes": {

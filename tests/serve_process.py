@@ -38,6 +38,8 @@ class ServeProcess:
     port : int or None
         The API port the command listens on (default: a free one, passed to the default
         command).
+    extra_args : list of str
+        More options for the default command.
     """
 
     def __init__(
@@ -46,12 +48,14 @@ class ServeProcess:
         command: list[str] | None = None,
         env: dict | None = None,
         port: int | None = None,
+        extra_args: list[str] | None = None,
     ) -> None:
         self.port = port or free_port()
         self.data_dir = data_dir
         argv = command or [
             sys.executable, "-m", "server.cli", "serve",
             "--port", str(self.port), "--viser-port", "0", "--data-dir", str(data_dir),
+            *(extra_args or []),
         ]  # fmt: skip
         self.proc = subprocess.Popen(
             argv,

@@ -425,8 +425,14 @@ def test_unknown_plant_in_a_drive_spec_names_the_choices():
         make_drive("sim:spring", PROFILE)
 
 
-def test_drives_and_sources_not_yet_available_say_so():
-    with pytest.raises(HardwareError, match="Modbus TCP drive is not available yet"):
-        make_drive("modbus://127.0.0.1:5020", PROFILE)
-    with pytest.raises(HardwareError, match="OpenIGTLink source is not available yet"):
-        make_source("igtl://127.0.0.1:18944", PROFILE)
+def test_factory_makes_the_modbus_drive_and_names_its_form():
+    drive = make_drive("modbus://127.0.0.1:5020", PROFILE)
+    assert (drive.name, drive.host, drive.port, drive.state) == (
+        "modbus://127.0.0.1:5020",
+        "127.0.0.1",
+        5020,
+        "unconfigured",
+    )
+    for spec in ("modbus://", "modbus://host", "modbus://host:0", "modbus:host:502"):
+        with pytest.raises(HardwareError, match="expected modbus://HOST:PORT"):
+            make_drive(spec, PROFILE)

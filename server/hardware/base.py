@@ -117,6 +117,9 @@ class Drive(Protocol):
     async def write(self, command: DriveCommand, t_s: float) -> AppliedCommand:
         """Send one tick's command at loop time ``t_s`` (s); never raises."""
 
+    def figures(self) -> dict[str, float | int]:
+        """Communication figures for ``/api/status`` (empty for an in-process drive)."""
+
 
 @dataclass(frozen=True, slots=True)
 class SourceSample:

@@ -6,11 +6,14 @@ Source specs: ``builtin:NAME``, ``file:PATH.csv``, ``igtl://HOST:PORT``.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from typing import TypeVar
 
 from control_core.profile import PLANT_MODELS, Profile
 from server.hardware.base import Drive, HardwareError, Source
+from server.hardware.igtl_source import IgtlSource
+from server.hardware.modbus_drive import ModbusDrive
 from server.hardware.sim_drive import SimDrive
 from server.hardware.sources import builtin_source, file_source
 
@@ -28,16 +31,17 @@ def _sim_drive(rest: str, profile: Profile, seed: int) -> Drive:
 
 
 def _modbus_drive(rest: str, profile: Profile, seed: int) -> Drive:
-    raise HardwareError(
-        f"drive 'modbus:{rest}': the Modbus TCP drive is not available yet; use sim or sim:PLANT"
-    )
+    match = re.fullmatch(r"//([^:/\s]+):([0-9]{1,5})", rest)
+    if match is None or not 0 < int(match[2]) < 65536:
+        raise HardwareError(f"drive 'modbus:{rest}': expected modbus://HOST:PORT, PORT 1-65535")
+    return ModbusDrive(profile, match[1], int(match[2]))
 
 
 def _igtl_source(rest: str, profile: Profile, seed: int) -> Source:
-    raise HardwareError(
-        f"source 'igtl:{rest}': the OpenIGTLink source is not available yet; "
-        "use builtin:NAME or file:PATH.csv"
-    )
+    match = re.fullmatch(r"//([^:/\s]+):([0-9]{1,5})", rest)
+    if match is None or not 0 < int(match[2]) < 65536:
+        raise HardwareError(f"source 'igtl:{rest}': expected igtl://HOST:PORT, PORT 1-65535")
+    return IgtlSource(profile, match[1], int(match[2]))
 
 
 _DRIVES: dict[str, Callable[[str, Profile, int], Drive]] = {

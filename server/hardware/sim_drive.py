@@ -129,6 +129,10 @@ class SimDrive:
         if self._state == "active":
             self._state = "inactive"
 
+    def figures(self) -> dict[str, float | int]:
+        """No communication: nothing to report."""
+        return {}
+
     async def read(self, t_s: float) -> DriveReading:
         """Potentiometer positions at loop time ``t_s`` (s) relative to activation; never raises.
 

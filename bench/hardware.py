@@ -1,0 +1,117 @@
+"""Benchmark: the loop's timing with the Modbus drive and the OpenIGTLink source against the
+simulated drive and the built-in source, in one run (issue 5).
+
+Phases, each ``--duration`` s of compensation after ``--warmup`` s, in turn: ``sim`` (serve
+with ``--drive sim``) and ``hardware`` (serve with ``--drive modbus://…`` against
+``couchtrack emulate-drive`` and ``--source igtl://…`` from a pyigtl tracker streaming
+paper-sinusoid at 30 Hz; the rig of ``tests/rig.py``). A latched fault is re-armed and
+counted, so the chain keeps working. Goal: 0 deadline misses.
+
+Run: .venv/bin/python bench/hardware.py [--duration S] [--warmup S] [--rounds N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from server.profiles import load_profile
+from tests.rig import Rig
+from tests.serve_process import ServeProcess
+
+
+class SimRig:
+    """``couchtrack serve`` with the simulated drive, driven like ``Rig``."""
+
+    def __init__(self, data_dir: Path) -> None:
+        self.serve = ServeProcess(data_dir)
+        self.serve.wait_healthy()
+        self.token = self.serve.login("admin", self.serve.admin_password())
+
+    def request(self, method: str, path: str, body=None) -> dict:
+        return self.serve.request(method, path, self.token, body)
+
+    def close(self) -> None:
+        self.serve.close()
+
+
+def run_phase(rig, warmup_s: float, duration_s: float) -> dict:
+    """Compensate for the warm-up, then measure; returns the loop and drive figures."""
+    rig.request("POST", "/api/compensation", {"enabled": True, "rearm": True})
+    time.sleep(warmup_s)
+    start = rig.request("GET", "/api/status")
+    rearms, end_at = 0, time.monotonic() + duration_s
+    while time.monotonic() < end_at:
+        time.sleep(1.0)
+        status = rig.request("GET", "/api/status")
+        if status["faults"]:
+            rearms += 1
+            rig.request("POST", "/api/compensation", {"enabled": True, "rearm": True})
+    end = rig.request("GET", "/api/status")
+    loop0, loop1 = start["loop"], end["loop"]
+    return {
+        "jitter_p99_ms": loop1["jitter_p99_ms"],
+        "step_p99_ms": loop1["step_p99_ms"],
+        "misses": loop1["deadline_misses"] - loop0["deadline_misses"],
+        "ticks": loop1["ticks"] - loop0["ticks"],
+        "rearms": rearms,
+        "exchange_p50_ms": end["drive"].get("exchange_p50_ms"),
+        "exchange_p99_ms": end["drive"].get("exchange_p99_ms"),
+        "failed_exchanges": end["drive"].get("failures", 0) - start["drive"].get("failures", 0),
+    }
+
+
+def fmt(values: list, unit: str = "") -> str:
+    values = [v for v in values if v is not None]
+    return f"{statistics.median(values):.3f}{unit}" if values else "—"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="measured s per phase")
+    parser.add_argument("--warmup", type=float, default=10.0, help="s of compensation first")
+    parser.add_argument("--rounds", type=int, default=2, help="sim/hardware pairs")
+    args = parser.parse_args()
+    profile = load_profile()
+    results: dict[str, list[dict]] = {"sim": [], "hardware": []}
+    with tempfile.TemporaryDirectory(prefix="couchtrack-bench-") as tmp:
+        for k in range(args.rounds):
+            for name in results:
+                data = Path(tmp) / f"{name}-{k}"
+                rig = Rig(data, profile) if name == "hardware" else SimRig(data)
+                try:
+                    results[name].append(run_phase(rig, args.warmup, args.duration))
+                finally:
+                    rig.close()
+                print(f"{name} round {k + 1}: {results[name][-1]}", flush=True)
+    print(f"\n{args.rounds} rounds of {args.duration:.0f} s per configuration, medians over rounds")
+    print("\n| figure | sim drive, built-in source | Modbus drive, OpenIGTLink source |")
+    print("| --- | --- | --- |")
+    rows = [
+        ("wake-up jitter p99 (ms, last 60 s)", "jitter_p99_ms"),
+        ("step time p99 (ms, incl. drive I/O)", "step_p99_ms"),
+        ("Modbus exchange median (ms)", "exchange_p50_ms"),
+        ("Modbus exchange p99 (ms)", "exchange_p99_ms"),
+    ]
+    for label, key in rows:
+        sim = fmt([r[key] for r in results["sim"]])
+        hw = fmt([r[key] for r in results["hardware"]])
+        print(f"| {label} | {sim} | {hw} |")
+    for label, key in (
+        ("deadline misses (total)", "misses"),
+        ("ticks run (total)", "ticks"),
+        ("faults re-armed (total)", "rearms"),
+        ("failed Modbus exchanges (total)", "failed_exchanges"),
+    ):
+        sim = sum(r[key] for r in results["sim"])
+        hw = sum(r[key] for r in results["hardware"])
+        print(f"| {label} | {sim} | {hw} |")
+    verdict = "reached" if sum(r["misses"] for r in results["hardware"]) == 0 else "not reached"
+    print(f"\ngoal 0 deadline misses with the hardware path: {verdict}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,167 @@
+"""Hardware in the loop: the server compensates the emulated couch over Modbus TCP from an
+OpenIGTLink breathing stream, then every fault is injected over the real protocols."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from server.profiles import load_profile
+from tests.rig import Rig
+from tests.serve_process import REPO
+
+PROFILE = load_profile()
+LEARN_S = 8.0  # learning, engaging and settling before the residual is measured
+MEASURE_S = 15.0
+ATTEMPTS = 4
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    rig = Rig(tmp_path_factory.mktemp("hil"), PROFILE)
+    yield rig
+    rig.close()
+
+
+def clean_window(rig: Rig) -> tuple[float, float]:
+    """Compensate, wait out the learning, and return the emulator-time window of
+    ``MEASURE_S`` in which no fault latched. This machine stalls whole processes for tens of
+    ms now and then (bench/wakeup_probe.py); a stall of 3 ticks latches ``deadline_miss``,
+    which stops the couch as it should. Such a window is not a measure of the tracking, so
+    it is retried (at most ``ATTEMPTS`` times) after a re-arm."""
+    for _ in range(ATTEMPTS):
+        rig.compensate()
+        t0 = rig.emulator.time_s() + LEARN_S
+        time.sleep(LEARN_S + MEASURE_S)
+        if not rig.status()["faults"] and rig.status()["compensating"]:
+            return t0, t0 + MEASURE_S
+    raise AssertionError(f"no window without a fault in {ATTEMPTS} tries: {rig.status()}")
+
+
+def test_compensates_the_emulated_couch_from_the_stream(rig):
+    t0, t1 = clean_window(rig)
+    residual, target = rig.residual_mm(t0, t1)
+    long = 1  # the main axis of paper-sinusoid (long and vert move alike)
+    rmse = np.sqrt(np.mean(residual[:, long] ** 2))
+    uncompensated = np.sqrt(np.mean(target[:, long] ** 2))
+    assert rmse <= 0.35 * uncompensated, (rmse, uncompensated)
+    record = rig.couch_record()
+    for axis in ("lat", "long", "vert"):
+        v = record[f"{axis}_v"]
+        assert PROFILE.interface.v_min <= v.min() and v.max() <= PROFILE.interface.v_max
+
+
+RAMP_V = PROFILE.interface.max_acceleration_mm_s2 * PROFILE.ts_s / PROFILE.model.gain_mm_s_per_v
+
+
+def assert_stopped_safely(rig: Rig, session_id: int, code: str) -> None:
+    """After ``code`` latched: no automatic re-arm, and in the session log the beam permit
+    is off from the tick the fault was detected, the command ramps to rest within the
+    acceleration limit, and no row was lost."""
+    time.sleep(1.5)  # the condition is gone by now; nothing re-arms by itself
+    status = rig.status()
+    assert code in [f["code"] for f in status["faults"]] and not status["compensating"]
+    stopped = rig.stop_session(session_id)
+    assert stopped["status"] == "clean" and stopped["rows_lost"] == 0
+    log = rig.session_log(session_id)
+    first = int(np.argmax(log["fault"] == 1))
+    assert log["fault"][first] == 1 and log["fault"][first:].all()
+    assert not log["beam_on"][first:].any()  # held from the detecting tick on
+    for axis in ("lat", "long", "vert"):
+        u = log[f"{axis}_u_v"][first - 1 :]
+        assert np.abs(np.diff(u)).max() <= RAMP_V + 1e-6, axis
+        assert u[-1] == 0.0 and log[f"{axis}_drive_v"][-1] == PROFILE.interface.v_zero
+    assert len(log["t"]) == stopped["rows"]
+
+
+def inject(rig: Rig, label: str):
+    """Compensate with a session recording; returns the session id."""
+    rig.compensate()
+    session_id = rig.start_session(label)
+    time.sleep(1.0)
+    return session_id
+
+
+def test_tracker_silent_beyond_the_hold_time(rig):
+    session_id = inject(rig, "silent")
+    rig.tracker.mode = "silent"
+    try:
+        rig.wait_fault("marker_lost", timeout_s=5.0)
+    finally:
+        rig.tracker.mode = "breathing"
+    assert_stopped_safely(rig, session_id, "marker_lost")
+
+
+@pytest.mark.parametrize("mode", ["nan", "jump"])
+def test_nan_and_10_m_jumps_are_rejected(rig, mode):
+    rejected = rig.status()["loop"]["samples_rejected"]
+    session_id = inject(rig, mode)
+    rig.tracker.mode = mode
+    try:
+        status = rig.wait_fault("marker_lost", timeout_s=5.0)  # nothing usable arrives
+    finally:
+        rig.tracker.mode = "breathing"
+    assert status["loop"]["samples_rejected"] > rejected
+    log = rig.session_log(session_id)
+    assert np.nanmax(np.abs(log["long_target_mm"])) < 20.0  # no bad sample reached the chain
+    assert_stopped_safely(rig, session_id, "marker_lost")
+
+
+def test_estop_pressed(rig):
+    session_id = inject(rig, "estop")
+    rig.emulator.press_estop()
+    try:
+        rig.wait_fault("estop")
+    finally:
+        rig.emulator.release_estop()
+    assert_stopped_safely(rig, session_id, "estop")
+
+
+def test_controller_frozen_trips_the_drive_watchdog(rig):
+    session_id = inject(rig, "frozen")
+    rig.serve.signal(signal.SIGSTOP)
+    time.sleep(0.3)  # the drive's watchdog is 0.1 s
+    rig.serve.signal(signal.SIGCONT)
+    rig.wait_fault("drive_watchdog")
+    assert_stopped_safely(rig, session_id, "drive_watchdog")
+
+
+def test_range_limit_reached(rig):
+    """The target drifts 45 mm (at 15 mm/s): following it takes the couch past its 40 mm."""
+    session_id = inject(rig, "range")
+    try:
+        for step in np.linspace(0.0, -45.0, 60):
+            rig.tracker.offset_mm = np.array([0.0, step, 0.0])
+            time.sleep(0.05)
+        rig.wait_fault("range_limit")
+    finally:
+        rig.tracker.offset_mm = np.zeros(3)
+    assert_stopped_safely(rig, session_id, "range_limit")
+    rig.restart_emulator()  # the couch rests at its range end: start the next test afresh
+
+
+def test_emulator_killed_mid_run(rig):
+    session_id = inject(rig, "killed")
+    rig.emulator.stop()
+    rig.wait_fault("drive_comm_lost")
+    rig.restart_emulator()  # back, but nothing re-arms by itself
+    assert_stopped_safely(rig, session_id, "drive_comm_lost")
+
+
+def test_solver_forced_to_fail(tmp_path):
+    """A profile whose OSQP may take one iteration: every solve fails, the fallback runs out,
+    ``solver_failure`` latches."""
+    text = (REPO / "profiles" / "elekta-precise-clinical.toml").read_text()
+    path = tmp_path / "one-iteration.toml"
+    path.write_text(text.replace("max_iter = 4000", "max_iter = 1"))
+    rig = Rig(tmp_path / "data", PROFILE, profile_arg=str(path))
+    try:
+        session_id = rig.start_session("solver")
+        rig.request("POST", "/api/compensation", {"enabled": True})
+        rig.wait_fault("solver_failure", timeout_s=20.0)
+        assert_stopped_safely(rig, session_id, "solver_failure")
+    finally:
+        rig.close()
