@@ -14,13 +14,16 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from server.profiles import load_profile
-from tests.rig import Rig
-from tests.serve_process import ServeProcess
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test rig lives in tests/
+
+from server.profiles import load_profile  # noqa: E402
+from tests.rig import Rig  # noqa: E402
+from tests.serve_process import ServeProcess  # noqa: E402
 
 
 class SimRig:
