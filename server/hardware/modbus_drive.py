@@ -19,8 +19,11 @@ the background (``_reconnect``: attempts bounded by the timeout, backoff from
 ``RECONNECT_DELAY_S`` to ``RECONNECT_MAX_S``); no tick waits for it.
 
 Faults from the drive's status register: ``estop`` and ``range_limit`` whenever set; the
-watchdog bit (latched in the drive until a rising enable) as ``drive_watchdog`` only while this
-drive asks for the enable, so that a drive that tripped while idle can be re-armed. A fine
+watchdog bit (latched in the drive until a rising enable) as ``drive_watchdog`` once per
+arming: from this drive's rising enable until the first read that shows the trip, even if a
+failed exchange or the ramp to rest came in between (the loop latches it). After that the bit
+is not reported again, so that the operator's re-arm can send the rising enable that clears
+it; a drive that tripped while idle is not a fault. A fine
 and coarse potentiometer disagreeing by more than ``drive.coarse_tolerance_mm`` is
 ``drive_error``.
 """
@@ -108,6 +111,7 @@ class ModbusDrive:
         self._coils: tuple[bool, bool] | None = None  # as last written; None: unknown
         self._coil_age = 0
         self._enable_sent = False
+        self._watchdog_reportable = False  # armed by our rising enable, trip not yet reported
         self._in_a_row = 0
         self._lost = False
         self.exchanges = 0
@@ -153,6 +157,7 @@ class ModbusDrive:
         self._zero_coarse = np.mean([i.coarse_v for i in images], axis=0)
         self._last_good = np.zeros(3)
         self._coils, self._enable_sent, self._in_a_row, self._lost = None, False, 0, False
+        self._watchdog_reportable = False
         self._state = "active"
 
     async def deactivate(self) -> None:
@@ -171,7 +176,7 @@ class ModbusDrive:
                 lambda: client.write_coils(self._map.coil_start, coils, device_id=unit),
                 "write coils",
             )
-        self._enable_sent = False
+        self._enable_sent = self._watchdog_reportable = False
         await self._disconnect()
         if self._state == "active":
             self._state = "inactive"
@@ -228,6 +233,8 @@ class ModbusDrive:
         beam = bool(command.beam_permit) and not self._lost and error is None
         velocity = np.clip(velocity, self._v_min, self._v_max) if enable else self._idle
         self._heartbeat = (self._heartbeat + 1) & 0xFFFF
+        if enable and not self._enable_sent:
+            self._watchdog_reportable = True  # this rising edge re-arms the drive's watchdog
         self._enable_sent = enable
         words = self._map.encode_holding(velocity, self._heartbeat)
         sent = self._map.decode_holding(words)[0]
@@ -257,8 +264,9 @@ class ModbusDrive:
     ) -> tuple[str, ...]:
         flags = status_flags(image.status)
         faults = []
-        if "watchdog" in flags and self._enable_sent:
-            faults.append("drive_watchdog")
+        if "watchdog" in flags and self._watchdog_reportable:
+            faults.append("drive_watchdog")  # once per arming: the loop latches it
+            self._watchdog_reportable = False
         if "range_limit" in flags:
             faults.append("range_limit")
         if "estop" in flags:
