@@ -23,15 +23,11 @@ import contextlib
 import csv
 import io
 import json
-import os
-import re
 import signal
-import socket
 import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -41,9 +37,11 @@ import numpy as np
 import psutil
 import websockets
 
-from server.profiles import load_profile
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the launcher lives in tests/
 
-REPO = Path(__file__).resolve().parents[1]
+from server.profiles import load_profile  # noqa: E402
+from tests.serve_process import ServeProcess  # noqa: E402
+
 HOST = "127.0.0.1"
 SAMPLE_INTERVAL_S = 10.0
 REST_PATHS = ("/api/status", "/api/tuning", "/api/sessions")
@@ -57,40 +55,12 @@ LOAD_GRACE_S = 1.0
 # --- the server process -----------------------------------------------------------------------
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind((HOST, 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """``couchtrack serve`` in its own process group, its output collected."""
+class Server(ServeProcess):
+    """``couchtrack serve`` as the tests start it, plus what the bench measures of it."""
 
     def __init__(self, data_dir: Path) -> None:
-        self.port = free_port()
-        argv = [
-            sys.executable, "-m", "server.cli", "serve", "--host", HOST,
-            "--port", str(self.port), "--viser-port", "0", "--data-dir", str(data_dir),
-        ]  # fmt: skip
-        self.proc = subprocess.Popen(
-            argv,
-            cwd=REPO,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            start_new_session=True,
-        )
+        super().__init__(data_dir)
         self.ps = psutil.Process(self.proc.pid)
-        self.lines: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    @property
-    def output(self) -> str:
-        return "\n".join(self.lines)
 
     @property
     def base_url(self) -> str:
@@ -98,17 +68,8 @@ class Server:
 
     def wait_ready(self, timeout_s: float = 60.0) -> str:
         """Wait for /api/health and the banner; returns the first-start admin password."""
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"serve exited {self.proc.returncode}:\n{self.output}")
-            match = re.search(r"with the password\n\s+(\S+)", self.output)
-            if match:
-                with contextlib.suppress(httpx.HTTPError):
-                    if httpx.get(self.base_url + "/api/health", timeout=1).status_code == 200:
-                        return match.group(1)
-            time.sleep(0.2)
-        raise TimeoutError(f"serve not ready within {timeout_s} s:\n{self.output}")
+        self.wait_healthy(timeout_s)
+        return self.admin_password()
 
     def rss_bytes(self) -> int:
         """Resident memory of the server process and any children."""
@@ -125,17 +86,12 @@ class Server:
     def terminate(self, timeout_s: float = 30.0) -> tuple[int | None, float]:
         """SIGTERM; returns (exit status or None on timeout, seconds to exit)."""
         start = time.monotonic()
-        os.killpg(self.proc.pid, signal.SIGTERM)
+        self.signal(signal.SIGTERM)
         try:
-            rc = self.proc.wait(timeout_s)
+            rc = self.wait(timeout_s)
         except subprocess.TimeoutExpired:
             rc = None
         return rc, time.monotonic() - start
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait(10)
 
 
 # --- the load ---------------------------------------------------------------------------------
@@ -650,7 +606,7 @@ def main() -> None:
             password = server.wait_ready()
             result = asyncio.run(run(args, server, password))
         finally:
-            server.kill()
+            server.close()
 
     rows, lines = summarise(result)
     keys = ("figure", "measured", "goal", "reached")

@@ -372,7 +372,7 @@ class ControlLoop:
             tick=k,
             row=log_row(t_s, out, reading, sample, applied, self.faults.active),
             enabled=run,
-            faults=tuple(f.code for f in self.faults.faults()),
+            faults=self.faults.codes(),
             predictors=chain.predictors_in_use(),
             predictor_error_mm={a: out.axes[a].predictor_error_mm for a in AXES},
         )

@@ -68,6 +68,11 @@ class FaultLatch:
         with self._lock:
             return list(self._faults.values())
 
+    def codes(self) -> tuple[str, ...]:
+        """Codes of the latched faults, oldest first."""
+        with self._lock:
+            return tuple(self._faults)
+
     def clear(self) -> list[Fault]:
         """Re-arm: clear every fault; returns what was cleared."""
         with self._lock:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 from dataclasses import dataclass
 
 from control_core.chain import ChainConfigError
@@ -22,7 +21,7 @@ from server.scene import CouchScene, Frame, frame_from_row
 from server.session_report import read_log, session_latency
 from server.settings import ServeSettings
 from server.storage import Recorder, SessionInfo
-from server.telemetry import TelemetryHub
+from server.telemetry import TelemetryHub, finite_or_none
 from server.tuning_api import TuningPatch, TuningRejected, apply_patch, changes, view_of
 
 _HEADER = log_header()
@@ -179,9 +178,9 @@ class Runtime:
             "prediction_ok": bool(frame.get("prediction_ok")),
             "axes": {
                 axis: {
-                    "error_mm": _finite(frame.get(f"{axis}_error_mm")),
+                    "error_mm": finite_or_none(frame.get(f"{axis}_error_mm")),
                     "predictor": latest.predictors[axis] if latest else None,
-                    "predictor_error_mm": _finite(latest.predictor_error_mm[axis])
+                    "predictor_error_mm": finite_or_none(latest.predictor_error_mm[axis])
                     if latest
                     else None,
                     "latency_s": latency[axis][0],
@@ -198,7 +197,3 @@ class Runtime:
                 "frames_dropped": self.telemetry.frames_dropped,
             },
         }
-
-
-def _finite(value: float | None) -> float | None:
-    return None if value is None or math.isnan(value) else value

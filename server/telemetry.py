@@ -25,13 +25,15 @@ CLIENT_QUEUE_FRAMES = 100
 _HEADER = log_header()
 
 
+def finite_or_none(value: float | None) -> float | None:
+    """A number for JSON: NaN (unknown, e.g. while the marker is lost) becomes None."""
+    return None if value is None or math.isnan(value) else value
+
+
 def frame_of(record: TickRecord) -> dict:
     """The telemetry frame of one tick: the session-log columns (NaN → null) plus the tick
     number, enable state, latched fault codes and the predictor per axis."""
-    frame: dict = {
-        name: None if isinstance(v, float) and math.isnan(v) else v
-        for name, v in zip(_HEADER, record.row, strict=True)
-    }
+    frame: dict = {name: finite_or_none(v) for name, v in zip(_HEADER, record.row, strict=True)}
     for flag in ("beam_on", "compensating", "target_seen", "prediction_ok", "fault"):
         frame[flag] = bool(frame[flag])
     frame["tick"] = record.tick
@@ -39,7 +41,7 @@ def frame_of(record: TickRecord) -> dict:
     frame["faults"] = list(record.faults)
     frame["predictors"] = record.predictors
     frame["predictor_error_mm"] = {
-        a: None if math.isnan(v) else v for a, v in record.predictor_error_mm.items()
+        a: finite_or_none(v) for a, v in record.predictor_error_mm.items()
     }
     return frame
 

@@ -31,6 +31,15 @@ STREAM_HZ = 30.0
 MODES = ("breathing", "silent", "nan", "jump")
 
 
+def igtl_server(port: int) -> pyigtl.OpenIGTLinkServer:
+    """A pyigtl server on loopback, with the SIGINT/SIGTERM handlers it installs put back."""
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    server = pyigtl.OpenIGTLinkServer(port, local_server=True)
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+    return server
+
+
 class Tracker:
     """A pyigtl server streaming ``TargetToCouch`` at 30 Hz: the breathing target as a video
     tracker reports it, ``simulation.tracker_delay_s`` late.
@@ -49,10 +58,7 @@ class Tracker:
         self.mode = "breathing"
         self.offset_mm = np.zeros(3)
         self.port = free_port()
-        previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-        self._server = pyigtl.OpenIGTLinkServer(self.port, local_server=True)
-        for sig, handler in previous.items():  # pyigtl installs its own
-            signal.signal(sig, handler)
+        self._server = igtl_server(self.port)
         self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._run, name="tracker", daemon=True)
         self._thread.start()
@@ -158,13 +164,7 @@ class Rig:
 
     def compensate(self, timeout_s: float = 30.0) -> None:
         """Enable (re-arming whatever is latched) until the server compensates."""
-        start = time.monotonic()
-        while time.monotonic() - start < timeout_s:
-            self.request("POST", "/api/compensation", {"enabled": True, "rearm": True})
-            if self.status()["compensating"]:
-                return
-            time.sleep(0.5)
-        raise AssertionError(f"never compensated: {self.status()}")
+        self.serve.compensate(self.token, timeout_s)
 
     def wait_fault(self, code: str, timeout_s: float = 10.0) -> dict:
         """Wait until ``code`` is latched; returns the status then."""

@@ -119,6 +119,18 @@ class ServeProcess:
         with urllib.request.urlopen(self.url("/api/token"), data=form, timeout=10) as r:
             return json.load(r)["access_token"]
 
+    def compensate(self, token: str, timeout_s: float = 30.0) -> None:
+        """Enable compensation until the server compensates, re-arming whatever is latched:
+        this machine's own stalls may latch ``deadline_miss`` first, and the tests that call
+        this are about other things."""
+        start = time.monotonic()
+        while time.monotonic() - start < timeout_s:
+            self.request("POST", "/api/compensation", token, {"enabled": True, "rearm": True})
+            if self.request("GET", "/api/status", token)["compensating"]:
+                return
+            time.sleep(0.5)
+        raise AssertionError(f"never compensated: {self.request('GET', '/api/status', token)}")
+
     def signal(self, sig: int) -> None:
         os.killpg(self.proc.pid, sig)
 

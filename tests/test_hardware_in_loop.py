@@ -160,6 +160,7 @@ def test_solver_forced_to_fail(tmp_path):
     rig = Rig(tmp_path / "data", PROFILE, profile_arg=str(path))
     try:
         session_id = rig.start_session("solver")
+        time.sleep(1.0)  # rows before the fault, to see the detecting tick
         rig.request("POST", "/api/compensation", {"enabled": True})
         rig.wait_fault("solver_failure", timeout_s=20.0)
         assert_stopped_safely(rig, session_id, "solver_failure")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import signal
-import socket
 import threading
 import time
 from contextlib import contextmanager
@@ -19,6 +18,8 @@ from server.hardware.base import HardwareError
 from server.hardware.factory import make_source
 from server.hardware.igtl_source import IgtlSource
 from server.profiles import load_profile
+from tests.rig import igtl_server
+from tests.serve_process import free_port
 
 PROFILE = load_profile()
 DEVICE = PROFILE.tracker.device_name
@@ -30,21 +31,6 @@ def with_tracker(**changes):
     """The default profile with some ``tracker`` fields changed."""
     tracker = with_changes(PROFILE.tracker, "test", **changes)
     return PROFILE.model_copy(update={"tracker": tracker})
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def igtl_server(port: int) -> pyigtl.OpenIGTLinkServer:
-    """A pyigtl server on loopback, with the SIGINT/SIGTERM handlers it installs put back."""
-    previous = {sig: signal.getsignal(sig) for sig in SIGNALS}
-    server = pyigtl.OpenIGTLinkServer(port, local_server=True)
-    for sig, handler in previous.items():
-        signal.signal(sig, handler)
-    return server
 
 
 @dataclass(frozen=True)

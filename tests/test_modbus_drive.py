@@ -5,7 +5,6 @@ import asyncio
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ from server.hardware.base import DriveCommand, HardwareError
 from server.hardware.modbus_drive import ModbusDrive
 from server.hardware.register_map import RegisterMap
 from server.profiles import load_profile
+from tests.serve_process import free_port
 
 PROFILE = load_profile()
 
@@ -81,12 +81,6 @@ async def until(drive, predicate, timeout_s=3.0):
         await drive.write(command(enable=False), 0.0)
         await asyncio.sleep(TS)
     raise AssertionError("condition not reached")
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_lifecycle(emulator):

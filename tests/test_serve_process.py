@@ -51,18 +51,6 @@ def session_rows(data_dir, session_id: int) -> tuple[str, list[list[str]]]:
     return status, list(csv.reader(io.StringIO("\n".join(lines))))
 
 
-def compensate(process: ServeProcess, token: str, timeout_s: float = 30.0) -> None:
-    """Enable compensation and wait until the server compensates, re-arming a fault that this
-    machine's own wake-up stalls may latch (these tests are about other things)."""
-    start = time.monotonic()
-    while time.monotonic() - start < timeout_s:
-        process.request("POST", "/api/compensation", token, {"enabled": True, "rearm": True})
-        if process.request("GET", "/api/status", token)["compensating"]:
-            return
-        time.sleep(0.5)
-    raise AssertionError(f"never compensated: {process.request('GET', '/api/status', token)}")
-
-
 def test_readme_run_command_serves_health_within_30_s(serve, tmp_path):
     """``scripts/run`` with no arguments; only the ports and data folder are moved, through
     the environment, so that the test does not collide with a server already running."""
@@ -86,7 +74,7 @@ def test_sigterm_ramps_to_rest_and_closes_the_session_cleanly(serve):
     process.wait_healthy()
     token = process.login("admin", process.admin_password())
     session_id = process.request("POST", "/api/sessions", token, {"label": "sigterm"})["id"]
-    compensate(process, token)
+    process.compensate(token)
     time.sleep(2.0)
     process.signal(signal.SIGTERM)
     assert process.wait(30) == 0, process.output

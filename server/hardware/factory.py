@@ -30,18 +30,22 @@ def _sim_drive(rest: str, profile: Profile, seed: int) -> Drive:
     return SimDrive(profile, rest or None, seed)
 
 
-def _modbus_drive(rest: str, profile: Profile, seed: int) -> Drive:
+def _host_port(what: str, scheme: str, rest: str) -> tuple[str, int]:
+    """HOST and PORT of ``SCHEME://HOST:PORT`` (``rest`` is what follows the scheme)."""
     match = re.fullmatch(r"//([^:/\s]+):([0-9]{1,5})", rest)
     if match is None or not 0 < int(match[2]) < 65536:
-        raise HardwareError(f"drive 'modbus:{rest}': expected modbus://HOST:PORT, PORT 1-65535")
-    return ModbusDrive(profile, match[1], int(match[2]))
+        raise HardwareError(
+            f"{what} '{scheme}:{rest}': expected {scheme}://HOST:PORT, PORT 1-65535"
+        )
+    return match[1], int(match[2])
+
+
+def _modbus_drive(rest: str, profile: Profile, seed: int) -> Drive:
+    return ModbusDrive(profile, *_host_port("drive", "modbus", rest))
 
 
 def _igtl_source(rest: str, profile: Profile, seed: int) -> Source:
-    match = re.fullmatch(r"//([^:/\s]+):([0-9]{1,5})", rest)
-    if match is None or not 0 < int(match[2]) < 65536:
-        raise HardwareError(f"source 'igtl:{rest}': expected igtl://HOST:PORT, PORT 1-65535")
-    return IgtlSource(profile, match[1], int(match[2]))
+    return IgtlSource(profile, *_host_port("source", "igtl", rest))
 
 
 _DRIVES: dict[str, Callable[[str, Profile, int], Drive]] = {

@@ -29,12 +29,12 @@ def post_compensation(
     runtime: RuntimeDep, user: Operator, request: CompensationRequest
 ) -> CompensationState:
     """Enable needs no latched fault, or ``rearm: true`` to clear them (409 otherwise)."""
-    faults = [f.code for f in runtime.loop.faults.faults()]
+    faults = runtime.loop.faults.codes()
     if request.enabled and faults and not request.rearm:
         raise HTTPException(
             status.HTTP_409_CONFLICT,
             detail=f'faults latched ({", ".join(faults)}): re-arm with "rearm": true',
         )
     cleared = runtime.set_compensation(request.enabled, request.rearm, user)
-    remaining = [f.code for f in runtime.loop.faults.faults()]
+    remaining = list(runtime.loop.faults.codes())
     return CompensationState(enabled=request.enabled, rearmed=cleared, faults=remaining)
