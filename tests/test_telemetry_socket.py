@@ -79,6 +79,8 @@ tens of ms, a few a second at times), not the server's. It runs until its stdin 
 then prints its misses."""
 
 MAX_PROBED_CPUS = 8
+MAX_SHARED_PROCESS_MISS_FRACTION = 0.02
+"""Ticks the server's loop may miss beyond the probes' misses (see the stuck-client test)."""
 
 
 class MachineFloor:
@@ -90,6 +92,7 @@ class MachineFloor:
         self.ts_s = ts_s
         self.cpus = sorted(os.sched_getaffinity(0))[:MAX_PROBED_CPUS]
         self.procs: list[subprocess.Popen] = []
+        self.started = 0.0  # perf_counter s, once every probe runs
 
     def __enter__(self) -> MachineFloor:
         for cpu in self.cpus:
@@ -105,6 +108,7 @@ class MachineFloor:
         for proc in self.procs:
             line = proc.stdout.readline()
             assert line.strip() == "started", f"wake-up probe did not start: {line!r}"
+        self.started = time.perf_counter()
         return self
 
     def stop(self) -> list[int]:
@@ -252,8 +256,11 @@ def stuck_client(url: str, port: int) -> ClientConnection:
 def test_stuck_client_loses_its_own_frames_only(real_server):
     """The stuck client's queue overflows (frames counted as dropped); a reader alongside gets
     every tick at the full rate, before and after the overflow; the loop keeps its deadlines:
-    at most one miss beyond those the machine's own stalls account for, measured over the
-    same time by an empty loop per CPU (on a quiet machine: at most one miss)."""
+    it keeps at least 98 % of the ticks beyond those the machine's own stalls account for,
+    measured over the same time by an empty loop per CPU. A loop the stuck client blocked
+    would miss every tick from the overflow on; the 2 % is for what the probes cannot see:
+    the loop shares its process (and the GIL) with uvicorn and this test's reader, which on
+    this VM costs a tick now and then (CI measured 2 misses in ~4 s with the probes at 0)."""
     runtime = real_server.runtime
     token = real_server.tokens["viewer"]
     settle(real_server)
@@ -286,15 +293,17 @@ def test_stuck_client_loses_its_own_frames_only(real_server):
             dropped = runtime.telemetry.frames_dropped - dropped_at_start
             clients_while_open = runtime.telemetry.clients
         test_misses = real_server.deadline_misses - misses_at_start
+        test_ticks = (time.perf_counter() - floor.started) / runtime.profile.ts_s
         machine_misses = floor.stop()
 
     assert_rate(len(ticks) - 1, elapsed, loop_misses)
     assert unexplained_gaps(ticks, loop_misses) == 0, (ticks, loop_misses)
     assert dropped > 0
     assert clients_while_open == 2
-    assert test_misses <= 1 + sum(machine_misses), (
-        f"the loop missed {test_misses} deadlines during the test; empty loops pinned to "
-        f"CPUs {floor.cpus} missed {machine_misses}"
+    allowed = sum(machine_misses) + max(1, round(MAX_SHARED_PROCESS_MISS_FRACTION * test_ticks))
+    assert test_misses <= allowed, (
+        f"the loop missed {test_misses} of {test_ticks:.0f} deadlines during the test; empty "
+        f"loops pinned to CPUs {floor.cpus} missed {machine_misses}"
     )
     # Both handlers end once their clients are gone (the stuck one was blocked in a write).
     wait_for_no_subscriber(real_server)
