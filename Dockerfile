@@ -14,6 +14,7 @@ COPY pyproject.toml README.md ./
 COPY control_core control_core
 COPY server server
 COPY profiles profiles
+COPY web web
 RUN pip wheel --no-cache-dir --no-deps --wheel-dir /dist .
 
 FROM python:3.11-slim

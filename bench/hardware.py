@@ -13,63 +13,15 @@ Run: .venv/bin/python bench/hardware.py [--duration S] [--warmup S] [--rounds N]
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test rig lives in tests/
 
+from bench.phases import SimRig, median_text, run_phase  # noqa: E402
 from server.profiles import load_profile  # noqa: E402
 from tests.rig import Rig  # noqa: E402
-from tests.serve_process import ServeProcess  # noqa: E402
-
-
-class SimRig:
-    """``couchtrack serve`` with the simulated drive, driven like ``Rig``."""
-
-    def __init__(self, data_dir: Path) -> None:
-        self.serve = ServeProcess(data_dir)
-        self.serve.wait_healthy()
-        self.token = self.serve.login("admin", self.serve.admin_password())
-
-    def request(self, method: str, path: str, body=None) -> dict:
-        return self.serve.request(method, path, self.token, body)
-
-    def close(self) -> None:
-        self.serve.close()
-
-
-def run_phase(rig, warmup_s: float, duration_s: float) -> dict:
-    """Compensate for the warm-up, then measure; returns the loop and drive figures."""
-    rig.request("POST", "/api/compensation", {"enabled": True, "rearm": True})
-    time.sleep(warmup_s)
-    start = rig.request("GET", "/api/status")
-    rearms, end_at = 0, time.monotonic() + duration_s
-    while time.monotonic() < end_at:
-        time.sleep(1.0)
-        status = rig.request("GET", "/api/status")
-        if status["faults"]:
-            rearms += 1
-            rig.request("POST", "/api/compensation", {"enabled": True, "rearm": True})
-    end = rig.request("GET", "/api/status")
-    loop0, loop1 = start["loop"], end["loop"]
-    return {
-        "jitter_p99_ms": loop1["jitter_p99_ms"],
-        "step_p99_ms": loop1["step_p99_ms"],
-        "misses": loop1["deadline_misses"] - loop0["deadline_misses"],
-        "ticks": loop1["ticks"] - loop0["ticks"],
-        "rearms": rearms,
-        "exchange_p50_ms": end["drive"].get("exchange_p50_ms"),
-        "exchange_p99_ms": end["drive"].get("exchange_p99_ms"),
-        "failed_exchanges": end["drive"].get("failures", 0) - start["drive"].get("failures", 0),
-    }
-
-
-def fmt(values: list, unit: str = "") -> str:
-    values = [v for v in values if v is not None]
-    return f"{statistics.median(values):.3f}{unit}" if values else "—"
 
 
 def main() -> None:
@@ -100,8 +52,8 @@ def main() -> None:
         ("Modbus exchange p99 (ms)", "exchange_p99_ms"),
     ]
     for label, key in rows:
-        sim = fmt([r[key] for r in results["sim"]])
-        hw = fmt([r[key] for r in results["hardware"]])
+        sim = median_text([r[key] for r in results["sim"]])
+        hw = median_text([r[key] for r in results["hardware"]])
         print(f"| {label} | {sim} | {hw} |")
     for label, key in (
         ("deadline misses (total)", "misses"),

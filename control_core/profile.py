@@ -254,6 +254,19 @@ class Tracker(_Frozen):
     """No sample for this long is marker loss (s)."""
 
 
+class Table(_Frozen):
+    """The couch table top as the 3D view draws it (mm)."""
+
+    width_mm: float = Field(530.0, gt=0, le=2000)
+    """Across the couch (lat)."""
+    length_mm: float = Field(2000.0, gt=0, le=4000)
+    """Along the couch (long)."""
+    thickness_mm: float = Field(50.0, gt=0, le=500)
+    """Top to bottom (vert)."""
+    top_below_isocentre_mm: float = Field(100.0, ge=0, le=1000)
+    """Height of the isocentre above the top surface at zero couch displacement."""
+
+
 class Solver(_Frozen):
     """OSQP settings of the MPC."""
 
@@ -281,6 +294,7 @@ class Profile(_Frozen):
     solver: Solver = Solver()
     drive: DriveMap = DriveMap()
     tracker: Tracker = Tracker()
+    table: Table = Table()
     tuning: Tuning
 
     @model_validator(mode="after")

@@ -189,6 +189,8 @@ class Runtime:
                 for axis in AXES
             },
             "faults": [f.to_json() for f in self.loop.faults.faults()],
+            "profile": self.profile.name,
+            "scene": {"port": self.scene.port if self.scene.running else None},
             "session": self.recorder.active_session_id,
             "session_latency": self.last_session_latency,
             "rows_lost": self.recorder.rows_lost,

@@ -17,16 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from control_core.profile import AXES, Profile
+from control_core.profile import AXES, Profile, Table
 
 logger = logging.getLogger(__name__)
 
 Vec3 = tuple[float, float, float]
 
-TABLE_SIZE_M: Vec3 = (0.53, 2.0, 0.05)
-"""Couch table top width (lat), length (long) and thickness (vert), m."""
-TABLE_TOP_Z_M = -0.1
-"""Height of the table top surface relative to the isocentre at zero couch displacement, m."""
 SOURCE_Z_M = 1.0
 """Beam source height above the isocentre (source-axis distance, gantry at 0°), m."""
 FIELD_SIZE_M = 0.1
@@ -89,14 +85,25 @@ def _axes(values: dict[str, float], field: str) -> Vec3:
     return lat, long, vert
 
 
-def table_position_m(couch_mm: Vec3) -> np.ndarray:
+def table_size_m(table: Table) -> Vec3:
+    """The table-top box's width (lat), length (long) and thickness (vert), m."""
+    return table.width_mm / 1000, table.length_mm / 1000, table.thickness_mm / 1000
+
+
+def table_top_z_m(table: Table) -> float:
+    """Height of the table top surface relative to the isocentre at zero displacement, m."""
+    return -table.top_below_isocentre_mm / 1000
+
+
+def table_position_m(couch_mm: Vec3, table: Table) -> np.ndarray:
     """Centre of the table-top box for a couch displacement (mm), m."""
-    return np.asarray(couch_mm) / 1000 + (0.0, 0.0, TABLE_TOP_Z_M - TABLE_SIZE_M[2] / 2)
+    centre_z = table_top_z_m(table) - table.thickness_mm / 2000
+    return np.asarray(couch_mm) / 1000 + (0.0, 0.0, centre_z)
 
 
-def couch_marker_position_m(couch_mm: Vec3) -> np.ndarray:
+def couch_marker_position_m(couch_mm: Vec3, table: Table) -> np.ndarray:
     """Couch marker on the table top surface for a couch displacement (mm), m."""
-    return np.asarray(couch_mm) / 1000 + (0.0, 0.0, TABLE_TOP_Z_M)
+    return np.asarray(couch_mm) / 1000 + (0.0, 0.0, table_top_z_m(table))
 
 
 def target_position_m(frame: Frame) -> np.ndarray | None:
@@ -132,12 +139,11 @@ def readout_markdown(profile_name: str, frame: Frame) -> str:
     )
 
 
-def _beam_mesh() -> tuple[np.ndarray, np.ndarray]:
+def _beam_mesh(table: Table) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (m) and faces of the beam pyramid from the source to the table top level."""
-    half = FIELD_SIZE_M / 2 * (SOURCE_Z_M - TABLE_TOP_Z_M) / SOURCE_Z_M
-    corners = [
-        (sx * half, sy * half, TABLE_TOP_Z_M) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))
-    ]
+    top_z = table_top_z_m(table)
+    half = FIELD_SIZE_M / 2 * (SOURCE_Z_M - top_z) / SOURCE_Z_M
+    corners = [(sx * half, sy * half, top_z) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
     vertices = np.array([(0.0, 0.0, SOURCE_Z_M), *corners])
     faces = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1], [1, 3, 2], [1, 4, 3]])
     return vertices, faces
@@ -147,7 +153,7 @@ def _travel_box(profile: Profile) -> tuple[np.ndarray, np.ndarray]:
     """Centre and size (m) of the couch marker's allowed travel (profile ``range_mm``)."""
     lo = np.array([profile.axes[a].range_mm[0] for a in AXES]) / 1000
     hi = np.array([profile.axes[a].range_mm[1] for a in AXES]) / 1000
-    return (lo + hi) / 2 + (0.0, 0.0, TABLE_TOP_Z_M), hi - lo
+    return (lo + hi) / 2 + (0.0, 0.0, table_top_z_m(profile.table)), hi - lo
 
 
 @dataclass(frozen=True)
@@ -170,13 +176,16 @@ def _build(server: viser.ViserServer, profile: Profile) -> SceneHandles:
     scene.add_frame("/isocentre", axes_length=0.1, axes_radius=0.003)
     centre, size = _travel_box(profile)
     scene.add_box("/travel", (120, 160, 220), tuple(size), wireframe=True, position=centre)
-    vertices, faces = _beam_mesh()
+    vertices, faces = _beam_mesh(profile.table)
     server.initial_camera.position = (1.6, -1.8, 0.9)
     server.initial_camera.look_at = (0.0, 0.0, -0.1)
     zero = Frame((0.0, 0.0, 0.0), None, beam_on=False, compensating=False)
     return SceneHandles(
         table=scene.add_box(
-            "/couch/table", (170, 170, 180), TABLE_SIZE_M, position=table_position_m(zero.couch_mm)
+            "/couch/table",
+            (170, 170, 180),
+            table_size_m(profile.table),
+            position=table_position_m(zero.couch_mm, profile.table),
         ),
         couch_marker=scene.add_icosphere("/couch/marker", 0.005, (40, 200, 60)),
         target=scene.add_icosphere("/target", 0.008, (230, 30, 30), visible=False),
@@ -203,10 +212,10 @@ def _build(server: viser.ViserServer, profile: Profile) -> SceneHandles:
     )
 
 
-def _show(handles: SceneHandles, profile_name: str, frame: Frame) -> None:
+def _show(handles: SceneHandles, profile: Profile, frame: Frame) -> None:
     """Move and restyle the handles for one frame."""
-    handles.table.position = table_position_m(frame.couch_mm)
-    handles.couch_marker.position = couch_marker_position_m(frame.couch_mm)
+    handles.table.position = table_position_m(frame.couch_mm, profile.table)
+    handles.couch_marker.position = couch_marker_position_m(frame.couch_mm, profile.table)
     target = target_position_m(frame)
     handles.target.visible = handles.residual.visible = target is not None
     if target is not None:
@@ -214,7 +223,7 @@ def _show(handles: SceneHandles, profile_name: str, frame: Frame) -> None:
         handles.residual.points = np.array([[(0.0, 0.0, 0.0), target]])
     handles.beam.color, handles.beam.opacity = BEAM_ON_STYLE if frame.beam_on else BEAM_OFF_STYLE
     handles.label.text = "beam ON" if frame.beam_on else "beam OFF"
-    handles.readout.content = readout_markdown(profile_name, frame)
+    handles.readout.content = readout_markdown(profile.name, frame)
 
 
 class CouchScene:
@@ -284,6 +293,10 @@ class CouchScene:
         self._thread.start()
 
     @property
+    def running(self) -> bool:
+        return self._server is not None
+
+    @property
     def port(self) -> int:
         """The port viser actually listens on.
 
@@ -329,7 +342,7 @@ class CouchScene:
             if frame is None:
                 return
             with server.atomic():
-                _show(handles, self._profile.name, frame)
+                _show(handles, self._profile, frame)
         except Exception:
             if not self._failing:
                 logger.exception("3D view update failed; retrying every tick")

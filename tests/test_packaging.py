@@ -15,7 +15,7 @@ def test_every_package_is_listed_in_pyproject():
     )
     found = {
         ".".join(init.parent.relative_to(REPO).parts)
-        for top in ("control_core", "server", "profiles")
+        for top in ("control_core", "server", "profiles", "web")
         for init in (REPO / top).rglob("__init__.py")
     }
     assert found == listed

@@ -16,8 +16,6 @@ from server.profiles import load_profile
 from server.scene import (
     BEAM_OFF_STYLE,
     BEAM_ON_STYLE,
-    TABLE_SIZE_M,
-    TABLE_TOP_Z_M,
     CouchScene,
     Frame,
     frame_from_row,
@@ -84,15 +82,15 @@ def test_serves_client_and_updates_at_rate(running):
     assert 5 <= sent <= 20
 
 
-def test_handles_follow_the_frame(running):
+def test_handles_follow_the_frame(running, profile):
     scene, _ = running
     _settle(scene)
     h = scene.handles
     couch_m = np.array(COUCH_MM) / 1000
-    np.testing.assert_allclose(
-        h.table.position, couch_m + (0, 0, TABLE_TOP_Z_M - TABLE_SIZE_M[2] / 2), atol=1e-9
-    )
-    np.testing.assert_allclose(h.couch_marker.position, couch_m + (0, 0, TABLE_TOP_Z_M), atol=1e-9)
+    top_z_m = -profile.table.top_below_isocentre_mm / 1000
+    box_centre_z_m = top_z_m - profile.table.thickness_mm / 2 / 1000
+    np.testing.assert_allclose(h.table.position, couch_m + (0, 0, box_centre_z_m), atol=1e-9)
+    np.testing.assert_allclose(h.couch_marker.position, couch_m + (0, 0, top_z_m), atol=1e-9)
     target_m = (np.array(COUCH_MM) + TARGET_MM) / 1000
     np.testing.assert_allclose(h.target.position, target_m, atol=1e-9)
     np.testing.assert_allclose(h.residual.points, [[(0, 0, 0), target_m]], atol=1e-6)
@@ -112,6 +110,18 @@ def test_beam_and_lost_target_switch_the_view(running):
     assert h.label.text == "beam OFF"
     assert not h.target.visible and not h.residual.visible
     assert "lost" in h.readout.content and "not compensating" in h.readout.content
+
+
+def test_table_top_dimensions_come_from_the_profile(profile):
+    table = profile.table.model_copy(
+        update={"width_mm": 600.0, "length_mm": 2200.0, "thickness_mm": 80.0}
+    )
+    scene = CouchScene(profile.model_copy(update={"table": table}), port=0)
+    scene.start(lambda: None)
+    try:
+        np.testing.assert_allclose(scene.handles.table.dimensions, (0.6, 2.2, 0.08))
+    finally:
+        scene.stop()
 
 
 def test_no_frame_yet_sends_nothing(profile):

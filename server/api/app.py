@@ -8,6 +8,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
+from server.api.pages import mount_pages
 from server.api.routes import compensation, health, sessions, status, telemetry, token, tuning
 from server.runtime import Runtime
 
@@ -37,4 +38,5 @@ def create_app(runtime: Runtime, on_started: Callable[[], None] | None = None) -
     app.state.runtime = runtime
     for module in ROUTERS:
         app.include_router(module.router)
+    mount_pages(app)
     return app
