@@ -323,6 +323,11 @@ class TokenStore:
             del self._tokens[key]
             return None
 
+    def revoke(self, token: str) -> None:
+        """Invalidate one token (logging out); an unknown token is ignored."""
+        with self._lock:
+            self._tokens.pop(_digest(token), None)
+
     def revoke_user(self, name: str) -> None:
         """Invalidate every token of the user ``name``."""
         with self._lock:

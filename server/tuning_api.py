@@ -10,14 +10,41 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, WithJsonSchema
 
 from control_core.profile import Tuning
 
 PredictorName = Literal["none", "cv-kalman", "ridge", "nlms", "wlms", "harmonic", "auto"]
 ControllerName = Literal["mpc", "pid", "pid-ff", "smith-pid", "none"]
 AxisName = Literal["lat", "long", "vert"]
-Latency = Annotated[float, Field(ge=0.02, le=1.5)] | Literal["auto"]
+LATENCY_RANGE_S = (0.02, 1.5)
+
+
+def _latency(value: Any) -> float | Literal["auto"]:
+    """``"auto"``, or a number of seconds within ``LATENCY_RANGE_S``; one error naming the
+    field otherwise (not one per alternative of a union)."""
+    lo, hi = LATENCY_RANGE_S
+    if value == "auto":
+        return "auto"
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f'must be "auto" or a number of seconds ({lo}–{hi} s)')
+    if not lo <= value <= hi:
+        raise ValueError(f'must be between {lo} and {hi} s, or "auto"')
+    return float(value)
+
+
+Latency = Annotated[
+    float | Literal["auto"],
+    PlainValidator(_latency),
+    WithJsonSchema(
+        {
+            "anyOf": [
+                {"type": "number", "minimum": LATENCY_RANGE_S[0], "maximum": LATENCY_RANGE_S[1]},
+                {"const": "auto"},
+            ]
+        }
+    ),
+]
 """Total latency compensated (s), or ``"auto"`` (estimated online)."""
 
 

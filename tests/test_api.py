@@ -166,6 +166,18 @@ def test_invalid_tuning_is_422_naming_the_field(live, body, field):
     assert live.client.get("/api/tuning", headers=headers).json() == before
 
 
+@pytest.mark.parametrize("value", [9.0, 0.001, "soon", True, [0.3]])
+def test_invalid_latency_is_one_error_at_latency_s(live, value):
+    """Not one error per alternative of "number or auto": the page shows it at the field."""
+    response = live.client.put(
+        "/api/tuning", json={"latency_s": value}, headers=live.headers("physicist")
+    )
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"]
+    assert [e["loc"] for e in detail] == [["body", "latency_s"]], detail
+    assert "auto" in detail[0]["msg"]
+
+
 def test_compensation_enables_and_is_audited(live):
     headers = live.headers("operator")
     response = live.client.post("/api/compensation", json={"enabled": True}, headers=headers)
@@ -286,3 +298,16 @@ def test_a_fresh_token_works_after_login(live):
     token = login(live.client, "viewer")
     me = live.client.get("/api/me", headers={"Authorization": f"Bearer {token}"}).json()
     assert me == {"name": "viewer", "role": "viewer"}
+
+
+def test_logout_ends_only_that_token(live):
+    token, other = login(live.client, "viewer"), login(live.client, "viewer")
+    response = live.client.post("/api/logout", headers={"Authorization": f"Bearer {token}"})
+    assert response.status_code == 204
+    assert (
+        live.client.get("/api/me", headers={"Authorization": f"Bearer {token}"}).status_code == 401
+    )
+    assert (
+        live.client.get("/api/me", headers={"Authorization": f"Bearer {other}"}).status_code == 200
+    )
+    assert live.client.post("/api/logout").status_code == 401

@@ -215,6 +215,9 @@ def test_tokens_resolve_expire_and_revoke(clock):
     second, _ = tokens.issue(alice)
     other, _ = tokens.issue(bob)
     assert len({first, second, other}) == 3
+    tokens.revoke(first)
+    tokens.revoke("not a token")  # ignored
+    assert (tokens.resolve(first), tokens.resolve(second)) == (None, alice)
     tokens.revoke_user("alice")
     assert (tokens.resolve(first), tokens.resolve(second), tokens.resolve(other)) == (
         None,

@@ -1,14 +1,15 @@
-"""``POST /api/token``: OAuth2 password flow → bearer token; ``GET /api/me``."""
+"""``POST /api/token``: OAuth2 password flow → bearer token; ``POST /api/logout``;
+``GET /api/me``."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, status
+from fastapi import APIRouter, Depends, HTTPException, Response, status
 from fastapi.security import OAuth2PasswordRequestForm
 from pydantic import BaseModel
 
-from server.api.deps import RuntimeDep, Viewer
+from server.api.deps import RuntimeDep, Viewer, oauth2_scheme
 from server.auth import LockedOut, LoginFailed
 
 router = APIRouter()
@@ -48,6 +49,15 @@ def login(
         ) from None
     token, expires_in = runtime.tokens.issue(user)
     return TokenResponse(access_token=token, expires_in=expires_in, role=user.role.label)
+
+
+@router.post("/api/logout", status_code=204, responses={401: {}})
+def logout(
+    runtime: RuntimeDep, _: Viewer, token: Annotated[str, Depends(oauth2_scheme)]
+) -> Response:
+    """End this token's validity now (the page's logout); other tokens stay valid."""
+    runtime.tokens.revoke(token)
+    return Response(status_code=204)
 
 
 @router.get("/api/me")
