@@ -178,7 +178,7 @@ def _build(server: viser.ViserServer, profile: Profile) -> SceneHandles:
     scene.add_box("/travel", (120, 160, 220), tuple(size), wireframe=True, position=centre)
     vertices, faces = _beam_mesh(profile.table)
     # No share button: it would tunnel the view out to viser's public share server.
-    server.gui.configure_theme(show_share_button=False, show_logo=False)
+    server.gui.configure_theme(show_share_button=False, show_logo=False, control_width="small")
     server.initial_camera.position = (1.6, -1.8, 0.9)
     server.initial_camera.look_at = (0.0, 0.0, -0.1)
     zero = Frame((0.0, 0.0, 0.0), None, beam_on=False, compensating=False)

@@ -110,6 +110,14 @@ export class TuningPanel {
     });
     this.form.addEventListener("input", (event) => this.onEdit(event.target));
     document.getElementById("tuning-reset").addEventListener("click", () => this.discard());
+    this.setLoaded(false);
+  }
+
+  /** Inputs and Apply stay disabled until the server's tuning has arrived: an edit typed
+   * before would be overwritten, and Apply would send every (empty) field. */
+  setLoaded(loaded) {
+    for (const input of this.inputs.values()) input.disabled = !loaded;
+    this.apply.disabled = !loaded;
   }
 
   start() {
@@ -126,6 +134,7 @@ export class TuningPanel {
     }
     this.markEdited();
     this.say("");
+    this.setLoaded(false);
   }
 
   /** Show the server's tuning view. An input the user has not edited follows the server;
@@ -140,6 +149,7 @@ export class TuningPanel {
       if (overwrite || !edited) input.value = display(value);
     }
     this.markEdited();
+    this.setLoaded(true);
   }
 
   isChanged(field) {
