@@ -17,13 +17,10 @@ import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from server.auth import Role, UserStore
+from server.auth import UserStore
 from server.database import database_path
+from tests.conftest import PASSWORD, ROLES
 from tests.serve_process import REPO, ServeProcess
-
-PASSWORD = "correct-horse-battery"
-ROLES = {"viewer": Role.VIEWER, "operator": Role.OPERATOR, "physicist": Role.PHYSICIST}
-"""One user per role, each named after its role."""
 
 CHROMIUM = Path(os.environ.get("COUCHTRACK_CHROMIUM", "/usr/bin/chromium"))
 """Debian's Chromium (``scripts/setup-browser``); Playwright's own browsers are never used."""
