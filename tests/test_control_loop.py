@@ -23,14 +23,20 @@ RAMP_V = PROFILE.interface.max_acceleration_mm_s2 * PROFILE.ts_s / PROFILE.model
 
 
 class Records:
-    """A sink keeping every record (and, optionally, stalling the loop once)."""
+    """A sink keeping every record (and, optionally, stalling the loop once). With ``loop``
+    set, ``misses[i]`` is the loop's deadline-miss count when record ``i`` was made: read in
+    the loop thread, so it is consistent with the tick numbers (a count read from the test's
+    thread can include a miss whose record has not been made yet)."""
 
     def __init__(self) -> None:
         self.items: list[TickRecord] = []
+        self.misses: list[int] = []
+        self.loop: ControlLoop | None = None
         self.stall_s = 0.0
 
     def __call__(self, record: TickRecord) -> None:
         self.items.append(record)
+        self.misses.append(self.loop.stats.deadline_misses if self.loop else 0)
         if self.stall_s:
             stall, self.stall_s = self.stall_s, 0.0
             time.sleep(stall)
@@ -50,6 +56,7 @@ def running():
         builtin_source("paper-sinusoid", PROFILE),
         sinks=(records,),
     )
+    records.loop = loop
     loop.start()
     yield loop, records
     loop.stop()
@@ -91,14 +98,14 @@ def test_runs_at_the_profile_rate(running):
 def test_a_late_tick_is_skipped_not_burst(running):
     loop, records = running
     time.sleep(0.5)
-    misses = loop.stats.deadline_misses
     n = len(records.items)
     records.stall_s = 0.095  # 4.75 periods
     wait_for(lambda: len(records.items) > n + 20)
-    ticks = np.array([r.tick for r in records.items[n:]])
+    end = len(records.items) - 1
+    ticks = np.array([r.tick for r in records.items[n - 1 : end + 1]])
     gaps = np.diff(ticks)
     assert gaps.max() >= 4  # the ticks whose deadlines passed were skipped ...
-    assert loop.stats.deadline_misses - misses == (gaps - 1).sum()  # ... and each counted
+    assert records.misses[end] - records.misses[n - 1] == (gaps - 1).sum()  # ... and counted
     assert np.all(gaps >= 1)  # one record per tick number, no tick run twice
 
 
