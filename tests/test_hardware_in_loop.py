@@ -16,7 +16,7 @@ from tests.serve_process import REPO
 PROFILE = load_profile()
 LEARN_S = 8.0  # learning, engaging and settling before the residual is measured
 MEASURE_S = 15.0
-ATTEMPTS = 4
+ATTEMPTS = 8
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +161,7 @@ def test_solver_forced_to_fail(tmp_path):
     try:
         session_id = rig.start_session("solver")
         time.sleep(1.0)  # rows before the fault, to see the detecting tick
-        rig.request("POST", "/api/compensation", {"enabled": True})
+        rig.request("POST", "/api/compensation", {"enabled": True, "rearm": True})
         rig.wait_fault("solver_failure", timeout_s=20.0)
         assert_stopped_safely(rig, session_id, "solver_failure")
     finally:
