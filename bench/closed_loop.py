@@ -7,6 +7,8 @@
 3. paper-sinusoid with the un-modelled 0.08 s lag: the online latency estimate (goal within
    +/- 0.02 s of the simulated truth) and the residual with ``latency_s = "auto"`` against
    the fixed setting.
+4. breath-regular on a drive slower than modelled (the MPC oscillates): residual over
+   uncompensated and the time spent compensating, with the residual check of the rule.
 Run: .venv/bin/python bench/closed_loop.py [--seeds 0 1]
 """
 
@@ -88,6 +90,23 @@ def latency() -> None:
             )
 
 
+def slow_drive() -> None:
+    """Residual / uncompensated on breath-regular when the drive lags more than modelled."""
+    print("\nbreath-regular, drive slower than modelled (seed 0, predictor auto)")
+    print("| un-modelled lag (s) | residual / uncompensated per axis | time compensating |")
+    print("| --- | --- | --- |")
+    profile = load_profile()
+    trajectory = builtin_scenario("breath-regular", profile.ts_s, seed=0)
+    for lag in (0.08, 0.3, 0.5):
+        setup = with_changes(profile.simulation, "bench", extra_lag_s=lag)
+        run = run_simulation(trajectory, profile, profile.tuning, setup, seed=0)
+        ratios = ", ".join(
+            f"{a} {m['rmse_mm'] / m['uncompensated_rmse_mm']:.2f}"
+            for a, m in run_metrics(run).items()
+        )
+        print(f"| {lag} | {ratios} | {run.compensating.mean():.0%} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
@@ -96,6 +115,7 @@ def main() -> None:
     print(f"\ntraces over the goal: {over}")
     paper_sinusoid()
     latency()
+    slow_drive()
 
 
 if __name__ == "__main__":

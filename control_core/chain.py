@@ -48,6 +48,9 @@ HOME_SPEED_MM_S = 5.0
 """Speed (mm/s) at which a couch whose prediction is unreliable returns to where compensation
 started (see ``control_core.reliability``)."""
 
+GENTLE_HOME_S = 2.0
+"""Time constant (s) of the return after a residual stop, which bypasses the controller."""
+
 
 class ChainConfigError(ValueError):
     """The profile and tuning do not make a runnable chain; the message names the field."""
@@ -87,6 +90,9 @@ class AxisTick:
     predictor_error_mm, target_motion_mm : float
         Running RMS prediction error at the compensated latency, and running RMS target
         motion (mm; NaN until known).
+    residual_mm : float
+        Residual as the system measures it: this tick's tracker sample plus the couch
+        position when the sample was taken (mm; NaN without a sample).
     """
 
     u_v: float
@@ -103,6 +109,7 @@ class AxisTick:
     prediction_ok: bool
     predictor_error_mm: float
     target_motion_mm: float
+    residual_mm: float
 
 
 def timing(profile: Profile, tuning: Tuning) -> tuple[int, int]:
@@ -171,6 +178,7 @@ class AxisChain:
         )
         self._reliability = ReliabilityRule(ReliabilityParams(), ts)
         self._ramp_v = profile.interface.max_acceleration_mm_s2 * ts / profile.model.gain_mm_s_per_v
+        self._model_gain = profile.model.gain_mm_s_per_v
         self._observer = CouchObserver(self._model, profile.observer)
         self._controller = make_controller(profile, tuning, axis, self._model)
         self._compensator = DeadZoneInverse(profile.compensator)
@@ -189,7 +197,10 @@ class AxisChain:
         self._was_enabled = False
         self._unseen = 0  # ticks since the last tracker sample
         self._marker_hold = profile.samples(profile.model.marker_hold_s)
+        self._couch_then = np.zeros(tracker + 1)  # measured couch positions, a ring
+        self._newest = 0
         self._engaged = 0.0  # blend weight of the compensation reference, 0..1
+        self._compensated = False  # the last tick compensated with the whole reference
         self._engage_step = ts / ENGAGE_S
         self._home_steps = (
             HOME_SPEED_MM_S * ts * np.arange(self._delay + 1, self._delay + 1 + self._horizon)
@@ -242,6 +253,7 @@ class AxisChain:
             Compensation requested (operator enable and no latched fault).
         """
         self._predictor.update(sample_mm)
+        residual = self._measured_residual(measured_mm, sample_mm)
         if sample_mm is not None:
             self._last_sample = sample_mm
             self._unseen = 0
@@ -253,7 +265,9 @@ class AxisChain:
         reference = -self._predictor.forecast(self._leads)
         predicted_now = float(self._predictor.forecast(self._lead_now)[0])
 
-        prediction_ok = self._reliability.step(self._predictor.error_mm, self._predictor.motion_mm)
+        prediction_ok = self._reliability.step(
+            self._predictor.error_mm, self._predictor.motion_mm, residual, self._compensated
+        )
         compensating = enabled and marker_held and prediction_ok and self._last_sample is not None
         if compensating:
             self._engaged = min(1.0, self._engaged + self._engage_step)
@@ -265,10 +279,14 @@ class AxisChain:
             reference = self._home_reference(position)
             measured_reference = float(reference[0])
         controlled = enabled and marker_held
-        if controlled and not self._was_enabled:
+        # After a residual stop the controller's loop itself is suspect: home gently instead.
+        gentle = controlled and self._reliability.stopped_by_residual
+        if controlled and not gentle and not self._was_enabled:
             self._controller.reset()
-        self._was_enabled = controlled
-        if controlled:
+        self._was_enabled = controlled and not gentle
+        if gentle:
+            u, solver_ok, fallback, exhausted = self._gentle_home(position), True, False, False
+        elif controlled:
             out = self._controller.step(
                 ControlInput(
                     position_mm=position,
@@ -291,6 +309,7 @@ class AxisChain:
         violation = not self._interface.rel_min <= drive_rel <= self._interface.rel_max or abs(
             torque
         ) > self._torque.t_max * (1 + self._TORQUE_TOLERANCE)
+        self._compensated = compensating and self._engaged >= 1.0
         pending[:-1] = pending[1:]
         pending[-1] = u_effective
         self._u_prev = u_limited
@@ -312,13 +331,30 @@ class AxisChain:
             prediction_ok=prediction_ok,
             predictor_error_mm=self._predictor.error_mm,
             target_motion_mm=self._predictor.motion_mm,
+            residual_mm=residual,
         )
+
+    def _measured_residual(self, measured_mm: float, sample_mm: float | None) -> float:
+        """Record the couch position; the sample plus the couch position when the sample was
+        taken, ``tracker delay`` ticks ago (mm; NaN without a sample)."""
+        self._newest = (self._newest + 1) % len(self._couch_then)
+        self._couch_then[self._newest] = measured_mm
+        if sample_mm is None:
+            return math.nan
+        return sample_mm + float(self._couch_then[(self._newest + 1) % len(self._couch_then)])
 
     def _home_reference(self, position_mm: float) -> np.ndarray:
         """Couch reference from ``position_mm`` back to 0 at ``HOME_SPEED_MM_S`` (mm)."""
         return math.copysign(1.0, position_mm) * np.maximum(
             abs(position_mm) - self._home_steps, 0.0
         )
+
+    def _gentle_home(self, position_mm: float) -> float:
+        """Command (V) back to where compensation started, without the controller: a
+        proportional return with time constant ``GENTLE_HOME_S``, at most ``HOME_SPEED_MM_S``;
+        slow enough to stay stable whatever the loop's real latency."""
+        speed = min(max(-position_mm / GENTLE_HOME_S, -HOME_SPEED_MM_S), HOME_SPEED_MM_S)
+        return speed / self._model_gain
 
     def _toward_rest(self) -> float:
         """The last command moved toward 0 V by at most the acceleration limit."""
@@ -402,9 +438,6 @@ class CouchChain:
         self.profile, self.tuning, self.axes = profile, tuning, axes
         self._chains = {axis: AxisChain(profile, tuning, axis) for axis in axes}
         self._gate = BeamGate(tuning.gating, profile.ts_s)
-        tracker_delay, _ = timing(profile, tuning)
-        self._couch_history = np.zeros((tracker_delay + 1, len(axes)))  # ring buffer
-        self._newest = 0
         self._fault = False
         self._still_mm = ReliabilityParams().min_motion_mm
 
@@ -442,8 +475,6 @@ class CouchChain:
         enabled : bool
             Compensation requested.
         """
-        self._newest = (self._newest + 1) % len(self._couch_history)
-        self._couch_history[self._newest] = couch_mm
         run = enabled and not self._fault
         ticks = {}
         for i, (axis, chain) in enumerate(self._chains.items()):
@@ -451,11 +482,7 @@ class CouchChain:
             ticks[axis] = chain.step(float(couch_mm[i]), sample, run)
         if any(t.exhausted for t in ticks.values()):
             self._fault = True
-        if target_mm is None:
-            error = np.full(len(self.axes), np.nan)
-        else:
-            oldest = (self._newest + 1) % len(self._couch_history)
-            error = target_mm + self._couch_history[oldest]  # couch when the sample was taken
+        error = np.array([t.residual_mm for t in ticks.values()])
         beam_on = self._gate.step(error)
         return TickOutput(
             axes=ticks,

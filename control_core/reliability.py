@@ -3,7 +3,10 @@
 With the couch still, the residual target motion is the target's own motion about where the
 couch rests; with compensation, it is roughly the prediction error plus the control error.
 So compensating an axis only pays while the predictor's recent error (at the latency the
-controller compensates) is clearly smaller than the target's recent motion.
+controller compensates) is clearly smaller than the target's recent motion, and while the
+residual actually measured (tracker sample plus the couch position when it was taken) is
+smaller than that motion: a couch that lags or oscillates (a slower drive than modelled, say)
+can be worse than standing still even with a perfect prediction.
 
 Rule, per axis, evaluated every tick on running RMS values (``ScoredPredictor``):
 
@@ -13,7 +16,18 @@ Rule, per axis, evaluated every tick on running RMS values (``ScoredPredictor``)
 - **resume** when ``error < resume_ratio * motion`` and the axis has been stopped for at
   least ``min_stop_s`` (default 5 s): hysteresis and a dwell stop chatter;
 - an axis whose target hardly moves (``motion < min_motion_mm``) is not worth compensating
-  and stays stopped.
+  and stays stopped;
+- **measured residual**: once ``residual_warmup_s`` (default 8 s, two breaths) of samples
+  have been scored, so that the motion is known, and the axis has compensated for
+  ``residual_settle_s`` (default 1 s) after the blend into compensation, it stops when the
+  running RMS of the measured residual (same memory as the motion) exceeds
+  ``residual_stop_ratio * motion`` (default 1.5: clearly worse than standing still; at 1,
+  the stops and re-engagements on irregular breathing cost more than they saved, measured
+  on the corpus). A closed loop that failed once will likely fail again, so each such stop
+  in a row doubles the dwell before resuming (5, 10, 20 ... s, at most ``max_stop_s``);
+  ``residual_clear_s`` (default 60 s) of compensating without one resets the doubling.
+  After such a stop the controller's loop itself is suspect, so the chain returns the couch
+  without it: a slow proportional move back to where compensation started.
 
 While an axis is stopped the chain brings the couch slowly back to where compensation
 started and holds it there (``prediction_ok`` False in the tick output): standing still at
@@ -35,12 +49,24 @@ class ReliabilityParams:
     min_stop_s: float = 5.0
     warmup_s: float = 1.0
     min_motion_mm: float = 0.2
+    residual_stop_ratio: float = 1.5
+    residual_settle_s: float = 1.0
+    residual_warmup_s: float = 8.0
+    residual_memory_s: float = 4.0
+    max_stop_s: float = 80.0
+    residual_clear_s: float = 60.0
 
     def __post_init__(self) -> None:
         if not 0 < self.resume_ratio < self.stop_ratio <= 2:
             raise ValueError("need 0 < resume_ratio < stop_ratio <= 2")
         if self.min_stop_s < 0 or self.warmup_s < 0 or self.min_motion_mm < 0:
             raise ValueError("min_stop_s, warmup_s and min_motion_mm must be >= 0")
+        if not 0 < self.residual_stop_ratio <= 10:
+            raise ValueError("need 0 < residual_stop_ratio <= 10")
+        if min(self.residual_settle_s, self.residual_warmup_s, self.residual_clear_s) < 0:
+            raise ValueError("residual_settle_s, residual_warmup_s, residual_clear_s must be >= 0")
+        if not self.residual_memory_s > 0 or self.max_stop_s < self.min_stop_s:
+            raise ValueError("need residual_memory_s > 0 and max_stop_s >= min_stop_s")
 
 
 def _ticks(seconds: float, ts_s: float) -> int:
@@ -62,34 +88,104 @@ class ReliabilityRule:
         self._params = params
         self._warmup = _ticks(params.warmup_s, ts_s)
         self._min_stop = _ticks(params.min_stop_s, ts_s)
+        self._max_stop = _ticks(params.max_stop_s, ts_s)
+        self._residual_settle = _ticks(params.residual_settle_s, ts_s)
+        self._residual_warmup = _ticks(params.residual_warmup_s, ts_s)
+        self._residual_clear = _ticks(params.residual_clear_s, ts_s)
+        self._residual_forget = math.exp(-ts_s / params.residual_memory_s)
         self.reset()
 
     def reset(self) -> None:
         """Back to the start: stopped, learning."""
         self._scored = 0
         self._stopped: int | None = self._min_stop  # ticks since the axis was stopped
+        self._dwell = self._min_stop  # ticks a stop lasts at least
+        self._residual_stops = 0  # residual stops in a row
+        self._residual = _RunningMeanSquare(self._residual_forget)
+        self._by_residual = False
 
     @property
     def ok(self) -> bool:
         """True while compensation is allowed."""
         return self._stopped is None
 
-    def step(self, error_mm: float, motion_mm: float) -> bool:
-        """Take this tick's running error and motion (mm, NaN while unknown); return ok."""
+    @property
+    def stopped_by_residual(self) -> bool:
+        """The axis is stopped because its measured residual was worse than standing still."""
+        return self._stopped is not None and self._by_residual
+
+    def step(
+        self,
+        error_mm: float,
+        motion_mm: float,
+        residual_mm: float = math.nan,
+        engaged: bool = False,
+    ) -> bool:
+        """Take this tick's running error and motion (mm, NaN while unknown) and the measured
+        residual (mm, NaN without a sample), ``engaged`` when the axis compensated with the
+        whole reference (the blend done) in the last tick; return ok."""
         p = self._params
         if math.isnan(error_mm) or math.isnan(motion_mm):
             return self.ok
         self._scored += 1
         if self._stopped is None:
-            if motion_mm < p.min_motion_mm or error_mm > p.stop_ratio * motion_mm:
-                self._stopped = 0
+            if self._residual_too_large(residual_mm, engaged, motion_mm):
+                self._stop(residual=True)
+            elif motion_mm < p.min_motion_mm or error_mm > p.stop_ratio * motion_mm:
+                self._stop(residual=False)
         else:
             self._stopped += 1
             if (
                 self._scored >= self._warmup
-                and self._stopped >= self._min_stop
+                and self._stopped >= self._dwell
                 and motion_mm >= p.min_motion_mm
                 and error_mm < p.resume_ratio * motion_mm
             ):
                 self._stopped = None
         return self.ok
+
+    def _residual_too_large(self, residual_mm: float, engaged: bool, motion_mm: float) -> bool:
+        """Fold in the residual of a compensated tick; True when it is worse than standing
+        still after the settling time. ``residual_clear_s`` of good compensation ends a run
+        of stops."""
+        if not engaged:
+            self._residual = _RunningMeanSquare(self._residual_forget)
+            return False
+        if not math.isnan(residual_mm):
+            self._residual.add(residual_mm)
+        if self._residual.count >= self._residual_clear:
+            self._residual_stops = 0
+        return (
+            self._scored >= self._residual_warmup
+            and self._residual.count >= self._residual_settle
+            and self._residual.rms > self._params.residual_stop_ratio * motion_mm
+        )
+
+    def _stop(self, residual: bool) -> None:
+        self._stopped = 0
+        self._by_residual = residual
+        if residual:
+            self._residual_stops += 1
+            self._dwell = min(self._max_stop, self._min_stop * 2 ** (self._residual_stops - 1))
+        else:
+            self._dwell = self._min_stop
+        self._residual = _RunningMeanSquare(self._residual_forget)
+
+
+class _RunningMeanSquare:
+    """Exponentially forgotten mean square, normalised by the weights seen (no start bias)."""
+
+    def __init__(self, forget: float) -> None:
+        self._forget = forget
+        self._sum = 0.0
+        self._weight = 0.0
+        self.count = 0
+
+    def add(self, value: float) -> None:
+        self._sum = self._forget * self._sum + value * value
+        self._weight = self._forget * self._weight + 1.0
+        self.count += 1
+
+    @property
+    def rms(self) -> float:
+        return math.sqrt(self._sum / self._weight) if self._weight else math.nan

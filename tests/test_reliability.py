@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from control_core import chain as chain_module
+from control_core.chain import HOME_SPEED_MM_S
 from control_core.profile import with_changes
 from control_core.reliability import ReliabilityParams, ReliabilityRule
 from control_core.signals.scenarios import builtin_scenario
@@ -57,6 +59,63 @@ def test_still_target_is_not_compensated():
     assert not rule.step(0.01, 0.05)
 
 
+def engaged_until_residual_stop(rule, residual_mm, seconds=30.0):
+    """Feed a good prediction and a constant measured residual (motion 1 mm) to a running
+    rule; return the seconds until it stops (None if it never does)."""
+    for k in range(ticks(seconds)):
+        if not rule.step(0.1, 1.0, residual_mm, engaged=True):
+            return k * TS
+    return None
+
+
+def warmed_up(p):
+    rule = started(p)
+    for _ in range(ticks(p.residual_warmup_s)):
+        rule.step(0.1, 1.0)  # not engaged: the residual is not judged
+    assert rule.ok
+    return rule
+
+
+def test_a_residual_above_the_stop_ratio_stops_after_the_settling_time():
+    p = ReliabilityParams()
+    rule = warmed_up(p)
+    stopped_after = engaged_until_residual_stop(rule, 1.1 * p.residual_stop_ratio)
+    assert stopped_after == pytest.approx(p.residual_settle_s, abs=2 * TS)
+    assert rule.stopped_by_residual
+
+
+def test_a_residual_below_the_stop_ratio_never_stops():
+    p = ReliabilityParams()
+    rule = warmed_up(p)
+    assert engaged_until_residual_stop(rule, 0.95 * p.residual_stop_ratio, seconds=120.0) is None
+
+
+def test_the_residual_is_not_judged_before_the_motion_is_known():
+    p = ReliabilityParams()
+    rule = started(p)  # scored only warmup_s so far
+    stopped_after = engaged_until_residual_stop(rule, 2.0 * p.residual_stop_ratio)
+    assert stopped_after == pytest.approx(p.residual_warmup_s - p.warmup_s, abs=2 * TS)
+
+
+def test_residual_stops_in_a_row_double_the_dwell():
+    p = ReliabilityParams()
+    rule = warmed_up(p)
+    dwells = []
+    for _ in range(3):
+        assert engaged_until_residual_stop(rule, 2.0 * p.residual_stop_ratio) is not None
+        k = 0
+        while not rule.step(0.1, 1.0):
+            k += 1
+        dwells.append(k * TS)
+    assert dwells == pytest.approx([p.min_stop_s, 2 * p.min_stop_s, 4 * p.min_stop_s], abs=2 * TS)
+
+
+def test_a_prediction_stop_is_not_a_residual_stop():
+    rule = warmed_up(ReliabilityParams())
+    assert not rule.step(0.9, 1.0, 0.5, engaged=True)
+    assert not rule.stopped_by_residual
+
+
 @pytest.mark.parametrize("kwargs", [{"stop_ratio": 0.4}, {"resume_ratio": 0.0}, {"min_stop_s": -1}])
 def test_bad_params_are_refused(kwargs):
     with pytest.raises(ValueError):
@@ -100,3 +159,34 @@ def test_regular_breathing_compensates_after_learning_and_never_stops():
     assert started * TS < 6.0  # learning: warm-up plus the running error settling
     assert run.prediction_ok[started:].all()
     assert np.abs(run.couch_mm[: started - 1]).max() < 0.05  # still while learning
+
+
+def lagging_drive_run():
+    """breath-regular on a drive 0.3 s slower than the profile models: the MPC oscillates."""
+    profile = load_profile()
+    setup = with_changes(profile.simulation, "test", extra_lag_s=0.3)
+    trajectory = builtin_scenario("breath-regular", profile.ts_s, seed=0)
+    return run_simulation(trajectory, profile, profile.tuning, setup)
+
+
+def worst_ratio(run):
+    residual = np.sqrt(np.mean(run.error_mm**2, axis=0))
+    uncompensated = np.sqrt(np.mean(run.target_mm**2, axis=0))
+    return float(np.max(residual / uncompensated))
+
+
+def test_an_oscillating_closed_loop_is_stopped_and_homes_without_the_controller(monkeypatch):
+    guarded = lagging_drive_run()
+    monkeypatch.setattr(
+        chain_module, "ReliabilityParams", lambda: ReliabilityParams(residual_warmup_s=1e9)
+    )
+    unguarded = lagging_drive_run()
+    # measured: 2.8 against 8.5 (lat, whose own motion is 0.15 of long's)
+    assert worst_ratio(guarded) < 0.4 * worst_ratio(unguarded)
+    assert guarded.compensating.mean() < 0.3 < unguarded.compensating.mean()
+    # stopped for a second or more: no oscillation left, only the slow return
+    n = ticks(1.0)
+    idle = np.convolve(~guarded.compensating, np.ones(n))[: len(guarded.compensating)]
+    stopped_long = idle >= n
+    assert stopped_long[guarded.trajectory.t_s > 10.0].mean() > 0.5
+    assert np.abs(guarded.velocity_mm_s[stopped_long]).max() < 1.2 * HOME_SPEED_MM_S
