@@ -34,7 +34,7 @@ from control_core.observer import CouchObserver
 from control_core.predictors import make_predictor
 from control_core.predictors.scoring import ScoredPredictor
 from control_core.profile import AXES, Profile, Tuning
-from control_core.reliability import ReliabilityParams, ReliabilityRule
+from control_core.reliability import HoldReason, ReliabilityParams, ReliabilityRule
 from control_core.retiming import DelayRetimer, RetimingParams
 
 RELIABILITY_MEMORY_S = 4.0
@@ -87,6 +87,9 @@ class AxisTick:
         to rest.
     prediction_ok : bool
         The reliability rule allows compensation (see ``control_core.reliability``).
+    hold_reason : str or None
+        Why the rule holds the axis (``"learning"``, ``"still"``, ``"prediction"``,
+        ``"residual"``); None while it allows compensation.
     predictor_error_mm, target_motion_mm : float
         Running RMS prediction error at the compensated latency, and running RMS target
         motion (mm; NaN until known).
@@ -107,6 +110,7 @@ class AxisTick:
     exhausted: bool
     compensating: bool
     prediction_ok: bool
+    hold_reason: HoldReason | None
     predictor_error_mm: float
     target_motion_mm: float
     residual_mm: float
@@ -329,6 +333,7 @@ class AxisChain:
             exhausted=exhausted,
             compensating=compensating,
             prediction_ok=prediction_ok,
+            hold_reason=self._reliability.hold_reason,
             predictor_error_mm=self._predictor.error_mm,
             target_motion_mm=self._predictor.motion_mm,
             residual_mm=residual,

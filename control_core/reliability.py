@@ -31,13 +31,19 @@ Rule, per axis, evaluated every tick on running RMS values (``ScoredPredictor``)
 
 While an axis is stopped the chain brings the couch slowly back to where compensation
 started and holds it there (``prediction_ok`` False in the tick output): standing still at
-that position is exactly the uncompensated case.
+that position is exactly the uncompensated case. ``hold_reason`` says why an axis is
+stopped: ``"learning"`` (not compensated yet since the start), ``"still"`` (the target hardly
+moves), ``"prediction"`` (the prediction error is too large) or ``"residual"`` (the measured
+residual was worse than standing still).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
+
+HoldReason = Literal["learning", "still", "prediction", "residual"]
 
 
 @dataclass(frozen=True)
@@ -103,11 +109,24 @@ class ReliabilityRule:
         self._residual_stops = 0  # residual stops in a row
         self._residual = _RunningMeanSquare(self._residual_forget)
         self._by_residual = False
+        self._has_compensated = False
+        self._still = False  # the target hardly moved at the last scored tick
 
     @property
     def ok(self) -> bool:
         """True while compensation is allowed."""
         return self._stopped is None
+
+    @property
+    def hold_reason(self) -> HoldReason | None:
+        """Why the axis is stopped (see the module docstring); None while it may compensate."""
+        if self._stopped is None:
+            return None
+        if self._by_residual:
+            return "residual"
+        if self._still:
+            return "still"
+        return "prediction" if self._has_compensated else "learning"
 
     @property
     def stopped_by_residual(self) -> bool:
@@ -128,10 +147,11 @@ class ReliabilityRule:
         if math.isnan(error_mm) or math.isnan(motion_mm):
             return self.ok
         self._scored += 1
+        self._still = motion_mm < p.min_motion_mm
         if self._stopped is None:
             if self._residual_too_large(residual_mm, engaged, motion_mm):
                 self._stop(residual=True)
-            elif motion_mm < p.min_motion_mm or error_mm > p.stop_ratio * motion_mm:
+            elif self._still or error_mm > p.stop_ratio * motion_mm:
                 self._stop(residual=False)
         else:
             self._stopped += 1
@@ -142,6 +162,7 @@ class ReliabilityRule:
                 and error_mm < p.resume_ratio * motion_mm
             ):
                 self._stopped = None
+                self._has_compensated = True
         return self.ok
 
     def _residual_too_large(self, residual_mm: float, engaged: bool, motion_mm: float) -> bool:

@@ -183,6 +183,7 @@ class Runtime:
                     "predictor_error_mm": finite_or_none(latest.predictor_error_mm[axis])
                     if latest
                     else None,
+                    "hold_reason": latest.hold_reasons[axis] if latest else None,
                     "latency_s": latency[axis][0],
                     "latency_estimate_s": latency[axis][1].total_latency_s,
                 }

@@ -32,7 +32,8 @@ def finite_or_none(value: float | None) -> float | None:
 
 def frame_of(record: TickRecord) -> dict:
     """The telemetry frame of one tick: the session-log columns (NaN → null) plus the tick
-    number, enable state, latched fault codes and the predictor per axis."""
+    number, enable state, latched fault codes, and per axis the predictor, its running error
+    and why the reliability rule holds the axis (null while it compensates)."""
     frame: dict = {name: finite_or_none(v) for name, v in zip(_HEADER, record.row, strict=True)}
     for flag in ("beam_on", "compensating", "target_seen", "prediction_ok", "fault"):
         frame[flag] = bool(frame[flag])
@@ -43,6 +44,7 @@ def frame_of(record: TickRecord) -> dict:
     frame["predictor_error_mm"] = {
         a: finite_or_none(v) for a, v in record.predictor_error_mm.items()
     }
+    frame["hold_reasons"] = record.hold_reasons
     return frame
 
 

@@ -118,6 +118,28 @@ def test_status_has_the_loop_figures(live):
     assert body["drive"]["state"] == "active"
 
 
+HOLD_REASONS = {None, "learning", "still", "prediction", "residual"}
+
+
+def test_status_and_telemetry_say_why_the_rule_holds_an_axis(live):
+    """The built-in paper-sinusoid moves long and vert only: once its motion has been
+    scored (about 2 s), lat is held as still, in the status and in every telemetry frame."""
+    headers = live.headers("viewer")
+    deadline = time.monotonic() + 30
+    while live.client.get("/api/status", headers=headers).json()["loop"]["ticks"] < 150:
+        assert time.monotonic() < deadline, "the loop did not run 150 ticks in 30 s"
+        time.sleep(0.2)
+    axes = live.client.get("/api/status", headers=headers).json()["axes"]
+    assert axes["lat"]["hold_reason"] == "still"
+    assert {axes[a]["hold_reason"] for a in ("long", "vert")} <= HOLD_REASONS
+    with live.client.websocket_connect(f"/ws/telemetry?token={live.tokens['viewer']}") as ws:
+        frames = [ws.receive_json() for _ in range(10)]
+    for frame in frames:
+        assert set(frame["hold_reasons"]) == {"lat", "long", "vert"}
+        assert set(frame["hold_reasons"].values()) <= HOLD_REASONS
+        assert frame["hold_reasons"]["lat"] == "still"
+
+
 def test_tuning_round_trip_is_audited(live):
     headers = live.headers("physicist")
     before = live.client.get("/api/tuning", headers=headers).json()

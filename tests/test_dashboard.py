@@ -496,6 +496,57 @@ def test_live_readouts_charts_and_loop_rate(page, dashboard, watch):
     expect(page.locator("#latency-estimate")).to_have_text(re.compile(r"\S"))
 
 
+def _frame(**changes) -> dict:
+    """A telemetry frame's fields that the compensation detail reads."""
+    frame = {
+        "faults": [],
+        "enabled": True,
+        "target_seen": True,
+        "compensating": False,
+        "prediction_ok": False,
+        "hold_reasons": dict.fromkeys(AXES),
+    }
+    return {**frame, **changes}
+
+
+DETAILS = [
+    (
+        _frame(hold_reasons={"lat": "still", "long": "learning", "vert": "learning"}),
+        "held: long, vert: learning the breathing",
+    ),
+    (
+        _frame(
+            compensating=True, hold_reasons={"lat": "prediction", "long": None, "vert": "residual"}
+        ),
+        "tracking the target (held: vert: residual worse than standing still; "
+        "lat: prediction worse than standing still)",
+    ),
+    (
+        _frame(hold_reasons={"lat": "still", "long": None, "vert": None}),
+        "waiting for the prediction",
+    ),
+    (_frame(prediction_ok=True), "starting"),
+    (_frame(enabled=False, hold_reasons=dict.fromkeys(AXES, "residual")), "disabled"),
+    (
+        _frame(faults=["deadline_miss"], hold_reasons=dict.fromkeys(AXES, "residual")),
+        "held: fault latched",
+    ),
+]
+
+
+def test_compensation_detail_names_the_held_axes_and_why(page, dashboard):
+    """The page's own module, in the browser, words each reason the rule holds an axis."""
+    log_in(page, dashboard, "viewer")
+    wait_loaded(page)
+    texts = page.evaluate(
+        "async (frames) => {"
+        " const { compensationDetail } = await import('/readouts.js');"
+        " return frames.map((frame) => compensationDetail(frame)); }",
+        [frame for frame, _ in DETAILS],
+    )
+    assert texts == [text for _, text in DETAILS]
+
+
 # ---- tuning ------------------------------------------------------------------------------
 
 

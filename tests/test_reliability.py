@@ -22,9 +22,10 @@ def ticks(seconds):
 def test_learns_first_then_compensates_when_the_error_is_small():
     p = ReliabilityParams()
     rule = ReliabilityRule(p, TS)
-    assert not rule.ok  # starts stopped: learning
+    assert not rule.ok and rule.hold_reason == "learning"  # starts stopped: learning
     assert not any(rule.step(0.1, 1.0) for _ in range(ticks(p.warmup_s) - 1))
-    assert rule.step(0.1, 1.0)
+    assert rule.hold_reason == "learning"
+    assert rule.step(0.1, 1.0) and rule.hold_reason is None
 
 
 def test_never_starts_while_the_error_is_large():
@@ -45,6 +46,7 @@ def test_stops_at_once_and_resumes_only_after_dwell_and_below_resume_ratio():
     rule = started(p)
     assert rule.step(0.7, 1.0)  # between the ratios: hysteresis keeps it compensating
     assert not rule.step(0.9, 1.0)  # above stop_ratio: stops at once
+    assert rule.hold_reason == "prediction"
     assert not any(rule.step(0.1, 1.0) for _ in range(ticks(p.min_stop_s) - 1))
     assert rule.step(0.1, 1.0)
 
@@ -57,6 +59,9 @@ def test_unknown_values_change_nothing():
 def test_still_target_is_not_compensated():
     rule = started(ReliabilityParams())
     assert not rule.step(0.01, 0.05)
+    assert rule.hold_reason == "still"
+    assert not rule.step(0.9, 1.0)  # moving again, but the prediction is too poor
+    assert rule.hold_reason == "prediction"
 
 
 def engaged_until_residual_stop(rule, residual_mm, seconds=30.0):
@@ -81,7 +86,7 @@ def test_a_residual_above_the_stop_ratio_stops_after_the_settling_time():
     rule = warmed_up(p)
     stopped_after = engaged_until_residual_stop(rule, 1.1 * p.residual_stop_ratio)
     assert stopped_after == pytest.approx(p.residual_settle_s, abs=2 * TS)
-    assert rule.stopped_by_residual
+    assert rule.stopped_by_residual and rule.hold_reason == "residual"
 
 
 def test_a_residual_below_the_stop_ratio_never_stops():
@@ -113,7 +118,7 @@ def test_residual_stops_in_a_row_double_the_dwell():
 def test_a_prediction_stop_is_not_a_residual_stop():
     rule = warmed_up(ReliabilityParams())
     assert not rule.step(0.9, 1.0, 0.5, engaged=True)
-    assert not rule.stopped_by_residual
+    assert not rule.stopped_by_residual and rule.hold_reason == "prediction"
 
 
 @pytest.mark.parametrize("kwargs", [{"stop_ratio": 0.4}, {"resume_ratio": 0.0}, {"min_stop_s": -1}])

@@ -9,12 +9,36 @@ const STATUS_FRESH_MS = 2500; // a status poll older than this no longer vouches
 
 const $ = (id) => document.getElementById(id);
 
+/** What the reliability rule says of an axis it holds, most serious first ("still" axes
+ * have nothing to compensate and are not named). */
+const HOLD_TEXT = {
+  residual: "residual worse than standing still",
+  prediction: "prediction worse than standing still",
+  learning: "learning the breathing",
+};
+
+/** The axes the reliability rule holds, grouped by reason ("lat, vert: learning the
+ * breathing"), or "" when it holds none. */
+function heldAxes(frame) {
+  const groups = [];
+  for (const [reason, text] of Object.entries(HOLD_TEXT)) {
+    const axes = AXES.filter((axis) => frame.hold_reasons?.[axis] === reason);
+    if (axes.length) groups.push(`${axes.join(", ")}: ${text}`);
+  }
+  return groups.join("; ");
+}
+
 /** Why the loop is not compensating (or what it is doing), from one telemetry frame. */
-function compensationDetail(frame) {
+export function compensationDetail(frame) {
   if (frame.faults && frame.faults.length) return "held: fault latched";
-  if (frame.compensating) return frame.target_seen ? "tracking the target" : "marker lost: holding";
+  const held = heldAxes(frame);
+  if (frame.compensating) {
+    const doing = frame.target_seen ? "tracking the target" : "marker lost: holding";
+    return held ? `${doing} (held: ${held})` : doing;
+  }
   if (!frame.enabled) return "disabled";
   if (!frame.target_seen) return "waiting for the target";
+  if (held) return `held: ${held}`;
   return frame.prediction_ok ? "starting" : "waiting for the prediction";
 }
 
