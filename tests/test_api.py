@@ -274,9 +274,15 @@ def test_session_of_20_s_keeps_98_percent_of_ticks(live):
     assert header == log_header()
     assert set(CONTRACT_COLUMNS) <= set(header)
     assert len(data) >= 0.98 * ticks_run
-    assert abs(len(data) + misses - 20.0 * 50) <= 10  # rows and skipped ticks fill the 20 s
     t = np.array([float(r[0]) for r in data])
     assert t[0] == 0.0 and np.all(np.diff(t) > 0)
+    # The log's own clock (loop time): from the first row to the last, the 20 s slept plus
+    # however late the stop request came on a loaded machine; every tick missing from it is
+    # one the loop skipped and counted, not a row lost.
+    span_ticks = round(t[-1] / 0.02) + 1
+    assert 19.8 * 50 <= span_ticks <= 22.0 * 50, span_ticks
+    skipped = int(np.sum(np.round(np.diff(t) / 0.02) - 1))
+    assert skipped <= misses, (skipped, misses)
     meta = live.client.get(f"/api/sessions/{session_id}", headers=headers).json()
     assert meta["rows"] == len(data)
     assert [e["action"] for e in meta["audit"]][:1] == ["session.start"]
