@@ -16,6 +16,9 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
+
+from control_core.chain import ENGAGE_S
 from control_core.profile import with_changes
 from control_core.signals.breathing import CORPUS
 from control_core.signals.scenarios import builtin_scenario
@@ -47,24 +50,41 @@ def corpus_table(seeds: list[int]) -> int:
     return over
 
 
+def engaged_rmse(run: SimulationRun, t0_s: float, t1_s: float) -> tuple[float, np.ndarray]:
+    """Seconds from the zone start until compensation is fully engaged (it has compensated
+    for the blend-in time ``ENGAGE_S`` without a break), and the residual RMSE per axis in
+    the rest of the zone (mm)."""
+    t, ts = run.trajectory.t_s, run.trajectory.ts_s
+    in_a_row = np.zeros(len(t), dtype=int)  # ticks compensated in a row, up to each tick
+    for k, compensating in enumerate(run.compensating):
+        in_a_row[k] = in_a_row[k - 1] + 1 if compensating and k else int(compensating)
+    zone = (t >= t0_s - 1e-9) & (t < t1_s - 1e-9)
+    after = zone & (in_a_row * ts >= ENGAGE_S - 1e-9)
+    first = t[after][0]
+    return first - t0_s, np.sqrt(np.mean(run.error_mm[after & (t >= first)] ** 2, axis=0))
+
+
 def paper_sinusoid() -> None:
-    """Per-zone residual and C_ctrl of auto against cv-kalman."""
-    runs = {
-        p: zone_metrics(simulate("paper-sinusoid", 0, predictor=p)) for p in ("cv-kalman", "auto")
-    }
+    """Per-zone residual and C_ctrl of auto against cv-kalman, and auto's residual once
+    compensation is engaged (without the zone's learning or blend-in at its start)."""
+    runs = {p: simulate("paper-sinusoid", 0, predictor=p) for p in ("cv-kalman", "auto")}
+    zones = {p: zone_metrics(run) for p, run in runs.items()}
     print(
-        "\n| zone | axis | RMSE cv-kalman | RMSE auto | <= 0.3 | C_ctrl cv-kalman | C_ctrl auto |"
+        "\n| zone | axis | RMSE cv-kalman | RMSE auto | <= 0.3 | C_ctrl cv-kalman | C_ctrl auto "
+        "| auto once engaged (from s into the zone) |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    for zone_cv, zone_auto in zip(runs["cv-kalman"], runs["auto"], strict=True):
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for zone_cv, zone_auto in zip(zones["cv-kalman"], zones["auto"], strict=True):
         if not zone_cv["name"].startswith("normal"):
             continue
-        for axis, cv in zone_cv["axes"].items():
+        start_s, engaged = engaged_rmse(runs["auto"], zone_auto["t0"], zone_auto["t1"])
+        for i, (axis, cv) in enumerate(zone_cv["axes"].items()):
             auto = zone_auto["axes"][axis]
             ok = "yes" if auto["rmse_mm"] <= 0.3 else "NO"
             print(
                 f"| {zone_cv['name']} | {axis} | {cv['rmse_mm']:.3f} | {auto['rmse_mm']:.3f} | "
-                f"{ok} | {cv['c_ctrl']:.3f} | {auto['c_ctrl']:.3f} |"
+                f"{ok} | {cv['c_ctrl']:.3f} | {auto['c_ctrl']:.3f} | "
+                f"{engaged[i]:.3f} (from {start_s:.2f} s) |"
             )
 
 
