@@ -35,18 +35,22 @@ def simulate(trace: str, seed: int, **tuning_changes) -> SimulationRun:
 
 def corpus_table(seeds: list[int]) -> int:
     """Print residual / uncompensated per trace and axis; return the number over the goal."""
-    print("| trace | seed | residual / uncompensated per axis | worst | <= 0.4 |")
-    print("| --- | --- | --- | --- | --- |")
+    print("| trace | seed | residual / uncompensated per axis | worst | <= 0.4 | fault latched |")
+    print("| --- | --- | --- | --- | --- | --- |")
     over = 0
     for trace in CORPUS:
         for seed in seeds:
-            metrics = run_metrics(simulate(trace, seed, predictor="auto"))
+            run = simulate(trace, seed, predictor="auto")
+            metrics = run_metrics(run)
             ratios = {a: m["rmse_mm"] / m["uncompensated_rmse_mm"] for a, m in metrics.items()}
             worst = max(ratios.values())
             over += worst > 0.4
             cells = ", ".join(f"{a} {r:.2f}" for a, r in ratios.items())
             verdict = "yes" if worst <= 0.4 else "NO"
-            print(f"| {trace} | {seed} | {cells} | {worst:.2f} | {verdict} |")
+            fault = (
+                f"at {run.trajectory.t_s[run.fault.argmax()]:.1f} s" if run.fault.any() else "no"
+            )
+            print(f"| {trace} | {seed} | {cells} | {worst:.2f} | {verdict} | {fault} |")
     return over
 
 

@@ -51,6 +51,16 @@ started (see ``control_core.reliability``)."""
 GENTLE_HOME_S = 2.0
 """Time constant (s) of the return after a residual stop, which bypasses the controller."""
 
+HOMED_MM = 1.0
+"""Distance (mm) from where compensation started within which a returning couch is back..."""
+
+HOMED_S = 0.5
+"""...once it has stayed there this long (s): an oscillating couch only passes through."""
+
+UNSTABLE_HOME_S = 10.0
+"""Longest wait (s) for every axis to return after one became unstable, before the chain
+latches anyway."""
+
 
 class ChainConfigError(ValueError):
     """The profile and tuning do not make a runnable chain; the message names the field."""
@@ -198,6 +208,8 @@ class AxisChain:
         self._pending = np.zeros(self._delay)  # commands sent but not acting yet, oldest first
         self._u_prev = 0.0
         self._last_sample: float | None = None
+        self._near_home = 0  # ticks in a row within HOMED_MM of where compensation started
+        self._homed_ticks = profile.samples(HOMED_S)
         self._was_enabled = False
         self._unseen = 0  # ticks since the last tracker sample
         self._marker_hold = profile.samples(profile.model.marker_hold_s)
@@ -244,7 +256,9 @@ class AxisChain:
         """Modelled drive delay d (samples)."""
         return self._delay
 
-    def step(self, measured_mm: float, sample_mm: float | None, enabled: bool) -> AxisTick:
+    def step(
+        self, measured_mm: float, sample_mm: float | None, enabled: bool, home: bool = False
+    ) -> AxisTick:
         """Advance one tick.
 
         Parameters
@@ -255,6 +269,9 @@ class AxisChain:
             Tracker sample of the target (mm), None when the marker is not seen.
         enabled : bool
             Compensation requested (operator enable and no latched fault).
+        home : bool
+            Return to where compensation started without the controller, as after a
+            residual stop, and do not compensate (another axis' loop is unstable).
         """
         self._predictor.update(sample_mm)
         residual = self._measured_residual(measured_mm, sample_mm)
@@ -266,13 +283,16 @@ class AxisChain:
         marker_held = self._unseen <= self._marker_hold
         pending = self._pending
         position, velocity = self._observer.update(measured_mm, float(pending[0]))
+        self._near_home = self._near_home + 1 if abs(position) <= HOMED_MM else 0
         reference = -self._predictor.forecast(self._leads)
         predicted_now = float(self._predictor.forecast(self._lead_now)[0])
 
         prediction_ok = self._reliability.step(
             self._predictor.error_mm, self._predictor.motion_mm, residual, self._compensated
         )
-        compensating = enabled and marker_held and prediction_ok and self._last_sample is not None
+        compensating = (
+            enabled and not home and marker_held and prediction_ok and self._last_sample is not None
+        )
         if compensating:
             self._engaged = min(1.0, self._engaged + self._engage_step)
             if self._engaged < 1.0:  # blend in from where the couch was when it started
@@ -284,7 +304,7 @@ class AxisChain:
             measured_reference = float(reference[0])
         controlled = enabled and marker_held
         # After a residual stop the controller's loop itself is suspect: home gently instead.
-        gentle = controlled and self._reliability.stopped_by_residual
+        gentle = controlled and (home or self._reliability.stopped_by_residual)
         if controlled and not gentle and not self._was_enabled:
             self._controller.reset()
         self._was_enabled = controlled and not gentle
@@ -381,6 +401,22 @@ class AxisChain:
         return min(max(drive_rel, self._interface.rel_min), self._interface.rel_max)
 
     @property
+    def loop_unstable(self) -> bool:
+        """The reliability rule stopped this axis for its measured residual too many times in
+        a row (``ReliabilityParams.residual_fault_stops``)."""
+        return self._reliability.unstable
+
+    @property
+    def homed(self) -> bool:
+        """The couch has stayed within ``HOMED_MM`` of where compensation started for
+        ``HOMED_S``."""
+        return self._near_home >= self._homed_ticks
+
+    def clear_residual_stops(self) -> None:
+        """Re-armed: the residual stops in a row start again from none."""
+        self._reliability.clear_residual_stops()
+
+    @property
     def marker_lost(self) -> bool:
         """The marker has not been seen for longer than ``model.marker_hold_s``."""
         return self._unseen > self._marker_hold
@@ -444,6 +480,9 @@ class CouchChain:
         self._chains = {axis: AxisChain(profile, tuning, axis) for axis in axes}
         self._gate = BeamGate(tuning.gating, profile.ts_s)
         self._fault = False
+        self._unstable: tuple[str, ...] = ()
+        self._returning_ticks = 0  # ticks every axis has been returning for an unstable one
+        self._return_ticks = profile.samples(UNSTABLE_HOME_S)
         self._still_mm = ReliabilityParams().min_motion_mm
 
     def _prediction_ok(self, ticks: dict[str, AxisTick]) -> bool:
@@ -464,9 +503,28 @@ class CouchChain:
         """A controller ran out of fallback; compensation stays off until ``rearm()``."""
         return self._fault
 
+    @property
+    def unstable_axes(self) -> tuple[str, ...]:
+        """The axes whose closed loop kept failing (``AxisChain.loop_unstable``), latched
+        once every axis had returned to where compensation started; compensation stays off
+        until ``rearm()``. Empty when not latched."""
+        return self._unstable
+
+    def _latch_when_returned(self) -> None:
+        """An axis' loop is unstable and every axis is returning: latch once all are back
+        (or after ``UNSTABLE_HOME_S``), so that the latched stop leaves the couch there."""
+        self._returning_ticks += 1
+        chains = self._chains.values()
+        if all(c.homed for c in chains) or self._returning_ticks >= self._return_ticks:
+            self._unstable = tuple(a for a, c in self._chains.items() if c.loop_unstable)
+
     def rearm(self) -> None:
-        """Clear a latched controller fault."""
+        """Clear a latched controller fault or unstable loop."""
         self._fault = False
+        self._unstable = ()
+        self._returning_ticks = 0
+        for chain in self._chains.values():
+            chain.clear_residual_stops()
 
     def step(self, couch_mm: np.ndarray, target_mm: np.ndarray | None, enabled: bool) -> TickOutput:
         """Advance every axis one tick.
@@ -480,13 +538,16 @@ class CouchChain:
         enabled : bool
             Compensation requested.
         """
-        run = enabled and not self._fault
+        run = enabled and not self._fault and not self._unstable
+        home = any(c.loop_unstable for c in self._chains.values())
         ticks = {}
         for i, (axis, chain) in enumerate(self._chains.items()):
             sample = None if target_mm is None else float(target_mm[i])
-            ticks[axis] = chain.step(float(couch_mm[i]), sample, run)
+            ticks[axis] = chain.step(float(couch_mm[i]), sample, run, home)
         if any(t.exhausted for t in ticks.values()):
             self._fault = True
+        if home and not self._unstable:
+            self._latch_when_returned()
         error = np.array([t.residual_mm for t in ticks.values()])
         beam_on = self._gate.step(error)
         return TickOutput(

@@ -27,7 +27,11 @@ Rule, per axis, evaluated every tick on running RMS values (``ScoredPredictor``)
   in a row doubles the dwell before resuming (5, 10, 20 ... s, at most ``max_stop_s``);
   ``residual_clear_s`` (default 60 s) of compensating without one resets the doubling.
   After such a stop the controller's loop itself is suspect, so the chain returns the couch
-  without it: a slow proportional move back to where compensation started.
+  without it: a slow proportional move back to where compensation started. After
+  ``residual_fault_stops`` (default 3) such stops in a row the axis is ``unstable`` and
+  does not resume by itself: the chain returns every axis the same way and, once they are
+  back, latches a ``loop_unstable`` fault: a loop that failed three times is not retried
+  with a patient on the couch until an operator has looked and re-armed.
 
 While an axis is stopped the chain brings the couch slowly back to where compensation
 started and holds it there (``prediction_ok`` False in the tick output): standing still at
@@ -61,6 +65,7 @@ class ReliabilityParams:
     residual_memory_s: float = 4.0
     max_stop_s: float = 80.0
     residual_clear_s: float = 60.0
+    residual_fault_stops: int = 3
 
     def __post_init__(self) -> None:
         if not 0 < self.resume_ratio < self.stop_ratio <= 2:
@@ -73,6 +78,8 @@ class ReliabilityParams:
             raise ValueError("residual_settle_s, residual_warmup_s, residual_clear_s must be >= 0")
         if not self.residual_memory_s > 0 or self.max_stop_s < self.min_stop_s:
             raise ValueError("need residual_memory_s > 0 and max_stop_s >= min_stop_s")
+        if self.residual_fault_stops < 1:
+            raise ValueError("residual_fault_stops must be >= 1")
 
 
 def _ticks(seconds: float, ts_s: float) -> int:
@@ -129,6 +136,16 @@ class ReliabilityRule:
         return "prediction" if self._has_compensated else "learning"
 
     @property
+    def unstable(self) -> bool:
+        """``residual_fault_stops`` residual stops in a row: the closed loop keeps failing,
+        and the axis stays stopped until ``clear_residual_stops()``."""
+        return self._residual_stops >= self._params.residual_fault_stops
+
+    def clear_residual_stops(self) -> None:
+        """Forget the residual stops in a row (an operator re-armed after looking)."""
+        self._residual_stops = 0
+
+    @property
     def stopped_by_residual(self) -> bool:
         """The axis is stopped because its measured residual was worse than standing still."""
         return self._stopped is not None and self._by_residual
@@ -156,7 +173,8 @@ class ReliabilityRule:
         else:
             self._stopped += 1
             if (
-                self._scored >= self._warmup
+                not self.unstable
+                and self._scored >= self._warmup
                 and self._stopped >= self._dwell
                 and motion_mm >= p.min_motion_mm
                 and error_mm < p.resume_ratio * motion_mm

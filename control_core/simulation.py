@@ -41,7 +41,8 @@ class SimulationRun:
         True couch velocity.
     violation : ndarray of bool (n, m)
     beam_on, compensating, target_seen, prediction_ok, fault : ndarray of bool (n,)
-        ``fault``: the chain's controller fault is latched (solver out of fallback).
+        ``fault``: the chain latched a fault (a controller out of fallback, or an axis whose
+        closed loop kept failing: ``CouchChain.unstable_axes``); compensation stays off.
     latency : dict
         Per axis at the end of the run: (latency compensated, s; online estimate).
     """
@@ -130,7 +131,7 @@ def run_simulation(
         rec["drive"][k] = drive
         beam_on[k], compensating[k], seen[k] = out.beam_on, out.compensating, visible
         prediction_ok[k] = out.prediction_ok
-        fault[k] = chain.faulted
+        fault[k] = chain.faulted or bool(chain.unstable_axes)
         in_flight.append(drive)
         acting = in_flight.pop(0)
         measured = np.array([p.step(float(v)) for p, v in zip(plants, acting, strict=True)])

@@ -27,6 +27,7 @@ import numpy as np
 
 from control_core.chain import CouchChain, TickOutput
 from control_core.profile import AXES, Profile, Tuning
+from control_core.reliability import ReliabilityParams
 from server.faults import FaultLatch
 from server.hardware.base import AppliedCommand, Drive, DriveCommand, DriveReading, Source
 from server.loop_stats import LoopStats
@@ -90,6 +91,16 @@ class TickRecord:
     predictors: dict[str, str]
     predictor_error_mm: dict[str, float]
     hold_reasons: dict[str, str | None]
+
+
+def unstable_message(axes: tuple[str, ...]) -> str:
+    """What an operator reads when the reliability rule gave up on the closed loop."""
+    p = ReliabilityParams()
+    return (
+        f"{', '.join(axes)}: the measured residual exceeded {p.residual_stop_ratio:g} x the "
+        f"target motion {p.residual_fault_stops} times in a row (is the drive slower than "
+        "the profile models?); check the couch, then re-arm"
+    )
 
 
 Sink = Callable[[TickRecord], None]
@@ -356,6 +367,8 @@ class ControlLoop:
         out = chain.step(reading.position_mm, sample, run)
         if chain.faulted:
             self._fault("solver_failure", "the controller found no solution beyond its fallback")
+        if chain.unstable_axes:
+            self._fault("loop_unstable", unstable_message(chain.unstable_axes))
         if out.marker_lost and self._enabled:
             self._fault("marker_lost", "the target marker was lost beyond the hold time")
         velocity = np.array([out.axes[a].drive_v for a in AXES])

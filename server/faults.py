@@ -16,8 +16,11 @@ FAULT_CODES = (
     "range_limit",
     "estop",
     "drive_error",
+    "loop_unstable",
 )
-"""Known fault codes (DESIGN.md's, plus ``drive_error``: a drive read or write failed)."""
+"""Known fault codes (DESIGN.md's, plus ``drive_error``: a drive read or write failed, and
+``loop_unstable``: an axis' measured residual was worse than standing still too many times
+in a row, see ``control_core.reliability``)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,7 +8,9 @@ import time
 import numpy as np
 import pytest
 
+from control_core import chain as chain_module
 from control_core.profile import AXES, with_changes
+from control_core.reliability import ReliabilityParams
 from server.control_loop import MISSES_IN_A_ROW_FAULT, ControlLoop, TickRecord
 from server.hardware.base import HardwareError
 from server.hardware.sim_drive import SimDrive
@@ -163,3 +165,43 @@ def test_a_drive_that_cannot_be_configured_fails_start():
     loop = ControlLoop(PROFILE, PROFILE.tuning, drive, builtin_source("paper-sinusoid", PROFILE))
     with pytest.raises(HardwareError):
         loop.start()
+
+
+def test_an_unstable_loop_returns_the_couch_then_latches_loop_unstable(monkeypatch):
+    """A drive 0.3 s slower than modelled makes the MPC oscillate; with the rule made quick
+    (one residual stop latches), the loop returns the couch, then latches ``loop_unstable``
+    with the beam held and the couch at rest until re-armed."""
+    quick = ReliabilityParams(residual_warmup_s=1.0, residual_settle_s=0.5, residual_fault_stops=1)
+    monkeypatch.setattr(chain_module, "ReliabilityParams", lambda: quick)
+    slow = with_changes(PROFILE.simulation, "test", extra_lag_s=0.3)
+    profile = PROFILE.model_copy(update={"simulation": slow})
+    records = Records()
+    loop = ControlLoop(
+        profile,
+        profile.tuning,
+        SimDrive(profile),
+        builtin_source("paper-sinusoid", profile),
+        sinks=(records,),
+    )
+    records.loop = loop
+    loop.start()
+    try:
+        compensate(loop, records)
+        start = time.monotonic()
+        while "loop_unstable" not in loop.faults.codes():
+            assert time.monotonic() - start < 40.0, "never latched loop_unstable"
+            if loop.faults.active:  # a stall's deadline_miss: re-arm as an operator would
+                loop.rearm()
+            time.sleep(0.02)
+        latched = next(i for i, r in enumerate(records.items) if "loop_unstable" in r.faults)
+        wait_for(lambda: len(records.items) > latched + 50)
+    finally:
+        loop.stop()
+    message = next(f.message for f in loop.faults.faults() if f.code == "loop_unstable")
+    named = set(message.split(":")[0].split(", "))
+    assert named and named <= {"long", "vert"} and "re-arm" in message, message  # moving axes
+    couch = np.array([[r.row[HEADER.index(f"{a}_couch_mm")] for a in AXES] for r in records.items])
+    assert np.abs(couch[latched]).max() <= 1.5  # returned (HOMED_MM 1 mm, measured by a pot)
+    assert np.abs(np.diff(couch[latched:], axis=0)).max() < 0.2  # then at rest: no oscillation
+    assert not records.column("compensating", latched).any()
+    assert not records.column("beam_on", latched).any()

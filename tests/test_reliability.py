@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from control_core import chain as chain_module
-from control_core.chain import HOME_SPEED_MM_S
+from control_core.chain import HOME_SPEED_MM_S, HOMED_MM
 from control_core.profile import with_changes
 from control_core.reliability import ReliabilityParams, ReliabilityRule
 from control_core.signals.scenarios import builtin_scenario
@@ -103,7 +103,7 @@ def test_the_residual_is_not_judged_before_the_motion_is_known():
 
 
 def test_residual_stops_in_a_row_double_the_dwell():
-    p = ReliabilityParams()
+    p = ReliabilityParams(residual_fault_stops=4)  # three stops without becoming unstable
     rule = warmed_up(p)
     dwells = []
     for _ in range(3):
@@ -113,6 +113,22 @@ def test_residual_stops_in_a_row_double_the_dwell():
             k += 1
         dwells.append(k * TS)
     assert dwells == pytest.approx([p.min_stop_s, 2 * p.min_stop_s, 4 * p.min_stop_s], abs=2 * TS)
+
+
+def test_residual_stops_in_a_row_leave_the_axis_stopped_until_cleared():
+    p = ReliabilityParams()
+    rule = warmed_up(p)
+    for stop in range(1, p.residual_fault_stops + 1):
+        assert not rule.unstable
+        assert engaged_until_residual_stop(rule, 2.0 * p.residual_stop_ratio) is not None
+        if stop < p.residual_fault_stops:
+            while not rule.step(0.1, 1.0):  # resumes after its dwell
+                pass
+    assert rule.unstable and rule.hold_reason == "residual"
+    assert not any(rule.step(0.1, 1.0) for _ in range(ticks(2 * p.max_stop_s)))
+    rule.clear_residual_stops()
+    assert not rule.unstable
+    assert rule.step(0.1, 1.0)  # its dwell is long over
 
 
 def test_a_prediction_stop_is_not_a_residual_stop():
@@ -195,3 +211,7 @@ def test_an_oscillating_closed_loop_is_stopped_and_homes_without_the_controller(
     stopped_long = idle >= n
     assert stopped_long[guarded.trajectory.t_s > 10.0].mean() > 0.5
     assert np.abs(guarded.velocity_mm_s[stopped_long]).max() < 1.2 * HOME_SPEED_MM_S
+    # three stops in a row: every axis returned, then the chain latched (measured at 35 s)
+    latched = int(np.argmax(guarded.fault))
+    assert guarded.fault[latched:].all() and not guarded.compensating[latched:].any()
+    assert np.abs(guarded.couch_mm[latched:]).max() < 1.5 * HOMED_MM
