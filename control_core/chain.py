@@ -51,7 +51,10 @@ started (see ``control_core.reliability``)."""
 GENTLE_HOME_S = 2.0
 """Time constant (s) of the return after a residual stop, which bypasses the controller."""
 
-HOMED_MM = 1.0
+HOME_TOLERANCE_MM = 0.25
+"""Distance (mm) from where compensation started at which the slow return stops pushing."""
+
+HOMED_MM = 0.5
 """Distance (mm) from where compensation started within which a returning couch is back..."""
 
 HOMED_S = 0.5
@@ -193,6 +196,8 @@ class AxisChain:
         self._reliability = ReliabilityRule(ReliabilityParams(), ts)
         self._ramp_v = profile.interface.max_acceleration_mm_s2 * ts / profile.model.gain_mm_s_per_v
         self._model_gain = profile.model.gain_mm_s_per_v
+        # just past the compensator's small band (V) in speed (mm/s)
+        self._min_home_speed = 1.25 * profile.compensator.small_offset_v * self._model_gain
         self._observer = CouchObserver(self._model, profile.observer)
         self._controller = make_controller(profile, tuning, axis, self._model)
         self._compensator = DeadZoneInverse(profile.compensator)
@@ -376,10 +381,15 @@ class AxisChain:
 
     def _gentle_home(self, position_mm: float) -> float:
         """Command (V) back to where compensation started, without the controller: a
-        proportional return with time constant ``GENTLE_HOME_S``, at most ``HOME_SPEED_MM_S``;
+        proportional return with time constant ``GENTLE_HOME_S``, at most ``HOME_SPEED_MM_S``
+        and, until within ``HOME_TOLERANCE_MM``, at least the speed that gets past the
+        dead-zone inverse's small band (below it the couch would stall short of the start);
         slow enough to stay stable whatever the loop's real latency."""
-        speed = min(max(-position_mm / GENTLE_HOME_S, -HOME_SPEED_MM_S), HOME_SPEED_MM_S)
-        return speed / self._model_gain
+        distance = abs(position_mm)
+        if distance <= HOME_TOLERANCE_MM:
+            return 0.0
+        speed = min(max(distance / GENTLE_HOME_S, self._min_home_speed), HOME_SPEED_MM_S)
+        return -math.copysign(speed, position_mm) / self._model_gain
 
     def _toward_rest(self) -> float:
         """The last command moved toward 0 V by at most the acceleration limit."""

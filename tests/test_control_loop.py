@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from control_core import chain as chain_module
+from control_core.chain import HOMED_MM
 from control_core.profile import AXES, with_changes
 from control_core.reliability import ReliabilityParams
 from server.control_loop import MISSES_IN_A_ROW_FAULT, ControlLoop, TickRecord
@@ -201,7 +202,7 @@ def test_an_unstable_loop_returns_the_couch_then_latches_loop_unstable(monkeypat
     named = set(message.split(":")[0].split(", "))
     assert named and named <= {"long", "vert"} and "re-arm" in message, message  # moving axes
     couch = np.array([[r.row[HEADER.index(f"{a}_couch_mm")] for a in AXES] for r in records.items])
-    assert np.abs(couch[latched]).max() <= 1.5  # returned (HOMED_MM 1 mm, measured by a pot)
+    assert np.abs(couch[latched]).max() <= 2 * HOMED_MM  # returned (read by the potentiometer)
     assert np.abs(np.diff(couch[latched:], axis=0)).max() < 0.2  # then at rest: no oscillation
     assert not records.column("compensating", latched).any()
     assert not records.column("beam_on", latched).any()
