@@ -5,7 +5,9 @@ lost) and forecasts the target ``L`` samples ahead. The forecast for tick k+L is
 with the truth at k+L, and so is the signal delayed by the latency, z(k), which is what a
 system without prediction would use. The relative RMSE (Ernst et al. 2013) is the ratio of
 the two RMS errors: below 1 the predictor helps, above 1 it is worse than no prediction.
-Only ticks after the warm-up whose truth was seen by the tracker are scored.
+Only ticks after the warm-up whose truth was seen by the tracker are scored. ``auto``
+chooses its candidate by their errors at the evaluated lead, unless the profile sets
+``predictors.auto.score_lead_s``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from control_core.predictors import make_predictor
+from control_core.predictors.auto import MAX_SCORE_LEAD_S
 from control_core.profile import AXES, Profile
 from control_core.signals.trajectory import Trajectory
 
@@ -78,6 +81,17 @@ def forecasts(
     return predicted, (float(np.median(costs)) * 1e6 if clock else None)
 
 
+def auto_scored_at(profile: Profile, lead_s: float) -> Profile:
+    """The profile with ``auto`` scoring its candidates ``lead_s`` ahead (s), unless the
+    profile sets ``predictors.auto.score_lead_s`` itself."""
+    auto = dict(profile.predictors.get("auto", {}))
+    if auto.get("score_lead_s", 0) != 0:
+        return profile
+    lead_s = min(lead_s, MAX_SCORE_LEAD_S)
+    predictors = {**profile.predictors, "auto": {**auto, "score_lead_s": lead_s}}
+    return profile.model_copy(update={"predictors": predictors})
+
+
 def score_axis(
     truth: np.ndarray, predicted: np.ndarray, visible: np.ndarray, lead: int, first: int
 ) -> AxisPrediction:
@@ -121,6 +135,7 @@ def evaluate(
     lead = profile.samples(latency_s)
     if lead < 1:
         raise ValueError(f"latency {latency_s} s is less than one sample")
+    profile = auto_scored_at(profile, latency_s)
     rng = np.random.default_rng(seed)
     first = profile.samples(warmup_s)
     axes, costs = {}, []

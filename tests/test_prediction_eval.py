@@ -7,7 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from control_core.prediction_eval import evaluate, score_axis
+from control_core.prediction_eval import auto_scored_at, evaluate, score_axis
+from control_core.predictors.auto import AutoParams, score_lead
+from control_core.predictors.base import params_from_profile
 from control_core.signals.trajectory import Trajectory, Zone
 from server.profiles import load_profile
 
@@ -55,6 +57,19 @@ def test_score_axis_by_hand():
     assert s.rmse_mm == pytest.approx(np.sqrt(np.mean(err**2)))
     assert s.relative_rmse == pytest.approx(np.sqrt(np.mean(err**2) / np.mean(delayed**2)))
     assert s.p95_mm == pytest.approx(np.percentile(np.abs(err), 95))
+
+
+def test_auto_is_scored_at_the_evaluated_lead_unless_the_profile_says_otherwise():
+    profile = load_profile()
+
+    def lead_of(p):
+        return score_lead(params_from_profile(AutoParams, p, "auto"), p)
+
+    assert lead_of(profile) == 28  # the closed loop's: latency 0.36 s + horizon 0.2 s
+    assert lead_of(auto_scored_at(profile, 0.44)) == 22
+    assert lead_of(auto_scored_at(profile, 5.0)) == 100  # AutoParams' longest, 2 s
+    own = profile.model_copy(update={"predictors": {"auto": {"score_lead_s": 0.3}}})
+    assert lead_of(auto_scored_at(own, 0.44)) == 15
 
 
 def test_too_short_for_the_warmup_is_an_error():

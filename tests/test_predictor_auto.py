@@ -284,11 +284,12 @@ def _with(overrides: dict) -> object:
     return PROFILE.model_copy(update={"predictors": {"auto": overrides}})
 
 
-def test_build_from_profile_uses_the_latency_as_score_lead():
+def test_build_from_profile_scores_at_the_end_of_the_reference():
     auto = make_predictor("auto", _with({"candidates": ["none", "harmonic"]}))
     assert isinstance(auto, AutoPredictor)
     assert list(auto.errors) == ["none", "harmonic"]
-    assert score_lead(auto.params, PROFILE) == round(PROFILE.tuning.latency_s / PROFILE.ts_s)
+    end = PROFILE.tuning.latency_s + PROFILE.tuning.horizon_s  # 0.36 + 0.2 s
+    assert score_lead(auto.params, PROFILE) == round(end / PROFILE.ts_s) == 28
 
 
 def test_score_lead_override_and_online_latency():
@@ -296,9 +297,10 @@ def test_score_lead_override_and_online_latency():
     online = PROFILE.model_copy(
         update={"tuning": PROFILE.tuning.model_copy(update={"latency_s": "auto"})}
     )
-    assert score_lead(AutoParams(), online) == round(AUTO_LATENCY_SCORE_LEAD_S / TS)
+    horizon = PROFILE.tuning.horizon_s
+    assert score_lead(AutoParams(), online) == round((AUTO_LATENCY_SCORE_LEAD_S + horizon) / TS)
     zero = PROFILE.model_copy(
-        update={"tuning": PROFILE.tuning.model_copy(update={"latency_s": 0.0})}
+        update={"tuning": PROFILE.tuning.model_copy(update={"latency_s": 0.0, "horizon_s": 0.0})}
     )
     assert score_lead(AutoParams(), zero) == 1
 
