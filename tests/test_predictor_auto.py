@@ -129,6 +129,40 @@ def _expected_switch(change: int, tau: float, dwell: float) -> int:
     return change + LEAD + m + round(dwell / TS) - 1
 
 
+class Learner(Scripted):
+    """A scripted candidate that reports ``trained`` from ``change_tick`` on, as ridge does
+    from its first fit."""
+
+    @property
+    def trained(self) -> bool:
+        return self._tick >= self.change_tick
+
+
+@pytest.mark.parametrize(
+    ("reports_trained", "within_s"), [(True, (1.5, 3.0)), (False, (12.0, 30.0))]
+)
+def test_a_candidate_is_scored_afresh_once_trained(reports_trained, within_s):
+    """Held-sample errors (2 mm) before training must not delay the switch to a candidate
+    that then forecasts at 0.1 mm against the active one's 0.5 mm; without ``trained`` the
+    5 s memory holds them for about 15 s (measured: 2.0 s against 16.6 s)."""
+    n, change = 3000, 500
+    truth = np.sin(2 * np.pi * TS * np.arange(n + 100) / 4.0)
+    learner_class = Learner if reports_trained else Scripted
+    auto = AutoPredictor(
+        {
+            "steady": Scripted(truth, 0.5, 0.5, 0),
+            "learner": learner_class(truth, 2.0, 0.1, change),
+        },
+        AutoParams(error_time_constant_s=5.0),
+        TS,
+        score_lead=25,
+    )
+    _, active = _run(auto, truth[:n])
+    (switch,) = _switch_ticks(active)
+    assert active[switch] == "learner"
+    assert within_s[0] <= (switch - change) * TS <= within_s[1], (switch - change) * TS
+
+
 def test_no_switch_within_the_margin():
     n, truth = 4000, np.zeros(4100)
     candidates = {"a": Scripted(truth, 1.0, 1.0, n), "b": Scripted(truth, 0.92, 0.92, n)}

@@ -95,8 +95,10 @@ class AutoPredictor:
     is updated. Once the errors have settled (the active candidate scored for
     ``error_time_constant_s``) and when no crossfade is running, the candidate with the
     lowest error is a challenger if that error is below ``(1 - switch_margin)`` times the
-    active one's; a challenger that stays so for ``dwell_s`` becomes active. The forecast
-    is then ``(1 - w) * old + w * new`` with ``w`` rising linearly from 0 to 1 over
+    active one's; a challenger that stays so for ``dwell_s`` becomes active. A candidate
+    that reports ``trained`` starts its score afresh when it becomes trained (on
+    paper-sinusoid ridge then takes over at 12 s instead of 23 s). The forecast is then
+    ``(1 - w) * old + w * new`` with ``w`` rising linearly from 0 to 1 over
     ``crossfade_s``; no switch starts during a crossfade.
 
     Parameters
@@ -149,7 +151,10 @@ class AutoPredictor:
     def update(self, z_mm: float | None) -> None:
         """Feed ``z_mm`` (mm) or ``None`` to every candidate, then maybe switch."""
         for scored in self._scored.values():
+            untrained = not _trained(scored.predictor)
             scored.update(z_mm)
+            if untrained and _trained(scored.predictor):
+                scored.reset_scores()  # its errors so far were those of a held sample
         if not math.isnan(self.error_mm):
             self._scored_ticks += 1
         if self._old is not None:
@@ -242,6 +247,12 @@ class AutoPredictor:
     def motion_mm(self) -> float:
         """Running RMS motion (mm) of the target about its running mean; NaN before a sample."""
         return self._scored[self._active].motion_mm
+
+
+def _trained(predictor: Predictor) -> bool:
+    """False while a predictor that learns before it forecasts (it has a ``trained``
+    attribute, e.g. ridge before its first fit) still holds the sample."""
+    return getattr(predictor, "trained", True)
 
 
 def score_lead(params: AutoParams, profile: Profile) -> int:

@@ -65,7 +65,8 @@ class RidgeParams(BinnedParams):
 
 
 class RidgePredictor(LinearLeadPredictor):
-    """Online ridge regression predictor for one axis.
+    """Online ridge regression predictor for one axis; ``trained`` is False until the first
+    fit (until then the forecast holds the latest sample).
 
     Parameters
     ----------
@@ -84,6 +85,7 @@ class RidgePredictor(LinearLeadPredictor):
         self._gram = np.zeros((d, d))
         self._cross = np.zeros((d, self.params.max_lead))
         self._pairs = 0
+        self.trained = False
 
     def _learn(self) -> None:
         """Add the pair whose last target just arrived, if real; refit when due."""
@@ -106,6 +108,7 @@ class RidgePredictor(LinearLeadPredictor):
         ridge = self.params.regularisation * np.trace(self._gram) / d + RIDGE_FLOOR
         a = self._gram + ridge * np.eye(d)
         self._weights[1:] = np.linalg.solve(a, self._cross).T
+        self.trained = True
 
 
 def build(profile: Profile) -> RidgePredictor:
