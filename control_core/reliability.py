@@ -148,7 +148,7 @@ class ReliabilityRule:
     @property
     def stopped_by_residual(self) -> bool:
         """The axis is stopped because its measured residual was worse than standing still."""
-        return self._stopped is not None and self._by_residual
+        return self.hold_reason == "residual"
 
     def step(
         self,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 
 import numpy as np
@@ -49,20 +50,30 @@ class Records:
         return np.array([r.row[i] for r in self.items[since:]])
 
 
-@pytest.fixture
-def running():
+@contextlib.contextmanager
+def loop_on(profile):
+    """A started loop on the simulated couch and the built-in sinusoid, with its records;
+    stopped on leaving."""
     records = Records()
     loop = ControlLoop(
-        PROFILE,
-        PROFILE.tuning,
-        SimDrive(PROFILE),
-        builtin_source("paper-sinusoid", PROFILE),
+        profile,
+        profile.tuning,
+        SimDrive(profile),
+        builtin_source("paper-sinusoid", profile),
         sinks=(records,),
     )
     records.loop = loop
     loop.start()
-    yield loop, records
-    loop.stop()
+    try:
+        yield loop, records
+    finally:
+        loop.stop()
+
+
+@pytest.fixture
+def running():
+    with loop_on(PROFILE) as started:
+        yield started
 
 
 def wait_for(condition, timeout_s: float = 10.0) -> None:
@@ -176,17 +187,7 @@ def test_an_unstable_loop_returns_the_couch_then_latches_loop_unstable(monkeypat
     monkeypatch.setattr(chain_module, "ReliabilityParams", lambda: quick)
     slow = with_changes(PROFILE.simulation, "test", extra_lag_s=0.3)
     profile = PROFILE.model_copy(update={"simulation": slow})
-    records = Records()
-    loop = ControlLoop(
-        profile,
-        profile.tuning,
-        SimDrive(profile),
-        builtin_source("paper-sinusoid", profile),
-        sinks=(records,),
-    )
-    records.loop = loop
-    loop.start()
-    try:
+    with loop_on(profile) as (loop, records):
         compensate(loop, records)
         start = time.monotonic()
         while "loop_unstable" not in loop.faults.codes():
@@ -196,8 +197,6 @@ def test_an_unstable_loop_returns_the_couch_then_latches_loop_unstable(monkeypat
             time.sleep(0.02)
         latched = next(i for i, r in enumerate(records.items) if "loop_unstable" in r.faults)
         wait_for(lambda: len(records.items) > latched + 50)
-    finally:
-        loop.stop()
     message = next(f.message for f in loop.faults.faults() if f.code == "loop_unstable")
     named = set(message.split(":")[0].split(", "))
     assert named and named <= {"long", "vert"} and "re-arm" in message, message  # moving axes
