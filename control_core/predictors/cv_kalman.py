@@ -55,6 +55,7 @@ class CvKalmanPredictor:
         kf.H = np.array([[1.0, 0.0]])
         kf.Q = Q_discrete_white_noise(2, dt=self.ts_s, var=params.accel_noise_mm_s2**2)
         kf.R = np.array([[params.measurement_noise_mm**2]])
+        kf.inv = np.reciprocal  # S is 1x1: its inverse is 1/S, a third of update's cost
         self._kf = kf
         self.reset()
 

@@ -164,15 +164,18 @@ def process_noise(params: HarmonicParams, ts_s: float) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def _jacobian_layout(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Harmonic orders ``1..K`` and the flat indices, in an ``n x n`` matrix, of the
-    Jacobian entries that :func:`ekf_predict` fills: the rotation blocks, the frequency
-    column, then the frequency's own entry."""
+def _jacobian_layout(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Harmonic orders ``1..K``, the flat indices, in an ``n x n`` matrix, of the Jacobian
+    entries that :func:`ekf_predict` fills (the rotation blocks, the frequency column, then
+    the frequency's own entry) and the identity those entries are written into (read-only:
+    copy it)."""
     ic = np.arange(2, n, 2)
     io = np.full_like(ic, OMEGA)
     rows = np.concatenate((ic, ic, ic + 1, ic + 1, ic, ic + 1, [OMEGA]))
     cols = np.concatenate((ic, ic + 1, ic, ic + 1, io, io, [OMEGA]))
-    return np.arange(1, len(ic) + 1), rows * n + cols
+    identity = np.eye(n)
+    identity.flags.writeable = False
+    return np.arange(1, len(ic) + 1), rows * n + cols, identity
 
 
 def ekf_predict(
@@ -191,8 +194,7 @@ def ekf_predict(
     symmetric) with ``J`` the Jacobian, whose frequency column is
     ``d[c', s']/d omega = i * ts * [-s', c']`` and ``d omega'/d omega = rho``.
     """
-    n = len(x)
-    orders, flat = _jacobian_layout(n)
+    orders, flat, identity = _jacobian_layout(len(x))
     angle = (x[OMEGA] * ts_s) * orders
     cos, sin = np.cos(angle), np.sin(angle)
     c, s = x[2::2], x[3::2]
@@ -201,11 +203,14 @@ def ekf_predict(
     x_new[OMEGA] = omega_mean + rho * (x[OMEGA] - omega_mean)
     x_new[2::2] = c_new
     x_new[3::2] = s_new
-    jac = np.eye(n)
+    jac = identity.copy()
     w = ts_s * orders
     jac.flat[flat] = np.concatenate((cos, -sin, sin, cos, -w * s_new, w * c_new, [rho]))
     p_new = jac @ p @ jac.T
-    return x_new, 0.5 * (p_new + p_new.T) + q
+    p_new += p_new.T
+    p_new *= 0.5
+    p_new += q
+    return x_new, p_new
 
 
 def kf_update(
@@ -234,7 +239,7 @@ def harmonic_forecast(x: np.ndarray, ts_s: float, leads: np.ndarray) -> np.ndarr
 
     ``b + sum_i (c_i cos(i omega L ts) - s_i sin(i omega L ts))``; ``leads`` 1-D, int >= 0.
     """
-    orders, _ = _jacobian_layout(len(x))
+    orders = _jacobian_layout(len(x))[0]
     angle = np.multiply.outer(orders, (x[OMEGA] * ts_s) * leads)
     return x[0] + x[2::2] @ np.cos(angle) - x[3::2] @ np.sin(angle)
 

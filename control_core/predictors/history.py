@@ -174,6 +174,7 @@ class LinearLeadPredictor:
         self._n_window = self._features.shape[1]
         self._max_gap = max(1, round(params.max_gap_s / self.ts_s))
         self._history = Ring(self._n_window + params.max_lead + 1)
+        self._phis = Ring(params.max_lead + 1, self._features.shape[0])  # phi(k - L), L >= 0
         self._weights = np.zeros((params.max_lead + 1, self._features.shape[0]))
         self.reset()
 
@@ -183,6 +184,7 @@ class LinearLeadPredictor:
         self._gap = 0
         self._bounds = (-math.inf, math.inf)  # of the imputed samples, set at a gap's start
         self._history.fill(0.0)
+        self._phis.fill(0.0)
         self._phi = np.zeros(self._features.shape[0])
         self._weights[:] = 0.0
         self._reset_learning()
@@ -217,6 +219,7 @@ class LinearLeadPredictor:
     def _push(self, x_mm: float, real: bool) -> None:
         self._history.push(x_mm, real)
         self._phi = self._features @ self._history.window(self._n_window)
+        self._phis.push(self._phi)
 
     @property
     def _holding(self) -> bool:
@@ -273,7 +276,7 @@ class LinearLeadPredictor:
         latest = self._history.latest
         if self._holding:
             return np.full(leads.shape, latest)
-        rows = np.clip(leads, 0, self.params.max_lead)
+        rows = np.minimum(leads, self.params.max_lead)  # leads >= 0: np.clip costs 6x more
         return latest + self._weights[rows] @ self._phi
 
     @property

@@ -27,7 +27,6 @@ from control_core.predictors.history import (
     BinnedParams,
     LeadParams,
     LinearLeadPredictor,
-    Ring,
     binned_lags,
     check_field,
 )
@@ -86,7 +85,6 @@ class LmsPredictor(LinearLeadPredictor):
         self._power_rate = 1.0 - math.exp(-ts_s / params.power_memory_s)
 
     def _reset_learning(self) -> None:
-        self._past = Ring(self.params.max_lead, self._features.shape[0])  # phi(k-1), ...
         self._power = np.zeros(self._features.shape[0])
         self._powered = 0  # real windows seen
 
@@ -97,7 +95,6 @@ class LmsPredictor(LinearLeadPredictor):
         n = self._trainable_leads()
         if n:
             self._correct(n)
-        self._past.push(self._phi)
 
     def _track_power(self) -> None:
         """Running mean square of each feature (mm^2) over real windows: the plain mean of
@@ -108,13 +105,13 @@ class LmsPredictor(LinearLeadPredictor):
 
     def _correct(self, n: int) -> None:
         """Correct leads ``1 .. n`` with the latest sample."""
-        phis = self._past.window(n)[::-1]  # phi(k-1), ..., phi(k-n)
+        phis = self._phis.window(n, ago=1)[::-1]  # phi(k-1), ..., phi(k-n)
         refs = self._history.window(n + 1)[-2::-1]  # x(k-1), ..., x(k-n)
         weights = self._weights[1 : n + 1]
-        errors = self._history.latest - refs - np.einsum("ij,ij->i", weights, phis)
+        errors = self._history.latest - refs - np.vecdot(weights, phis)
         scale = 1.0 / (self._power + POWER_FLOOR_MM2)
         scaled = phis * scale
-        norms = np.einsum("ij,ij->i", scaled, phis) + self.params.epsilon * len(scale)
+        norms = np.vecdot(scaled, phis) + self.params.epsilon * len(scale)
         weights += (self.params.step * errors / norms)[:, None] * scaled
 
 

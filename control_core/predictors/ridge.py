@@ -18,6 +18,7 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy.linalg import lapack
 
 from control_core.predictors.base import params_from_profile
 from control_core.predictors.history import (
@@ -81,9 +82,11 @@ class RidgePredictor(LinearLeadPredictor):
         self._warmup = max(1, round(params.warmup_s / ts_s))
 
     def _reset_learning(self) -> None:
-        d = self._features.shape[0]
-        self._gram = np.zeros((d, d))
-        self._cross = np.zeros((d, self.params.max_lead))
+        d, lead = self._features.shape[0], self.params.max_lead
+        # [gram | cross]: forgotten sums of phi phi' (d x d) and phi dx' (d x max_lead),
+        # kept side by side so that one outer product per pair updates both
+        self._moments = np.zeros((d, d + lead))
+        self._pair = np.zeros(d + lead)  # [phi, dx] of the latest pair
         self._pairs = 0
         self.trained = False
 
@@ -92,22 +95,29 @@ class RidgePredictor(LinearLeadPredictor):
         lead = self.params.max_lead
         if self._trainable_leads() < lead:
             return
-        phi = self._features @ self._history.window(self._n_window, ago=lead)
+        phi = self._phis.window(1, ago=lead)[0]
         past = self._history.window(lead + 1)
-        self._gram *= self._forget
-        self._gram += np.outer(phi, phi)
-        self._cross *= self._forget
-        self._cross += np.outer(phi, past[1:] - past[0])
+        d = len(phi)
+        self._pair[:d] = phi
+        np.subtract(past[1:], past[0], out=self._pair[d:])
+        self._moments *= self._forget
+        self._moments += np.outer(phi, self._pair)
         self._pairs += 1
         if self._pairs >= self._warmup and self._pairs % self.params.refit_interval == 0:
             self._refit()
 
     def _refit(self) -> None:
         """Solve the ridge normal equations for every lead at once."""
-        d = self._gram.shape[0]
-        ridge = self.params.regularisation * np.trace(self._gram) / d + RIDGE_FLOOR
-        a = self._gram + ridge * np.eye(d)
-        self._weights[1:] = np.linalg.solve(a, self._cross).T
+        d = self._moments.shape[0]
+        gram, cross = self._moments[:, :d], self._moments[:, d:]
+        ridge = self.params.regularisation * np.trace(gram) / d + RIDGE_FLOOR
+        a = gram + ridge * np.eye(d)
+        # LAPACK's gesv, as np.linalg.solve calls it, without numpy's gufunc overhead
+        # (half the cost at d = 32, 60 leads)
+        _, _, solution, info = lapack.dgesv(a, cross)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"ridge: normal equations singular (dgesv info {info})")
+        self._weights[1:] = solution.T
         self.trained = True
 
 

@@ -59,7 +59,7 @@ class ScoredPredictor:
 
     def reset_scores(self) -> None:
         """Forget the running error and motion."""
-        self._pending = np.full(self.score_lead, np.nan)  # forecasts for the coming ticks
+        self._pending = [math.nan] * self.score_lead  # forecasts for the coming ticks
         self._slot = 0
         self._age = 0  # ticks since the predictor became ready
         self._mean_square_error = math.nan
@@ -81,7 +81,7 @@ class ScoredPredictor:
         self.predictor.update(z_mm)
         self._age += self.predictor.ready
         settled = self._age > self._settle
-        ahead = self.predictor.forecast(self._lead)[0] if settled else math.nan
+        ahead = float(self.predictor.forecast(self._lead)[0]) if settled else math.nan
         self._pending[self._slot] = ahead
         self._slot = (self._slot + 1) % self.score_lead
 
