@@ -36,18 +36,39 @@ Rule, per axis, evaluated every tick on running RMS values (``ScoredPredictor``)
 While an axis is stopped the chain brings the couch slowly back to where compensation
 started and holds it there (``prediction_ok`` False in the tick output): standing still at
 that position is exactly the uncompensated case. ``hold_reason`` says why an axis is
-stopped: ``"learning"`` (not compensated yet since the start), ``"still"`` (the target hardly
-moves), ``"prediction"`` (the prediction error is too large) or ``"residual"`` (the measured
-residual was worse than standing still).
+stopped: ``"learning"`` (``warmup_s`` of samples not scored yet since the start), ``"still"``
+(the target hardly moves), ``"prediction"`` (the prediction error is too large) or
+``"residual"`` (the measured residual was worse than standing still).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 HoldReason = Literal["learning", "still", "prediction", "residual"]
+
+HOLD_REASONS: tuple[HoldReason, ...] = get_args(HoldReason)
+"""Every hold reason, in the order of their numeric codes 1-4 (see :func:`hold_code`)."""
+
+
+HOLD_CODES = 1 + len(HOLD_REASONS)
+"""Number of hold codes, 0 (not held) included."""
+
+
+def hold_code(reason: HoldReason | None) -> int:
+    """The reason as a number for numeric logs: 0 when not held, else 1 + its index in
+    :data:`HOLD_REASONS` (1 learning, 2 still, 3 prediction, 4 residual)."""
+    return 0 if reason is None else 1 + HOLD_REASONS.index(reason)
+
+
+def held_fractions(code_counts: Sequence[int], ticks: int) -> dict[str, float]:
+    """Fraction (0 to 1) of ``ticks`` that the rule held an axis, by reason, from the number
+    of ticks with each :func:`hold_code` (``code_counts[code]``, codes 0-4); zeros when
+    ``ticks`` is 0."""
+    return {r: code_counts[hold_code(r)] / ticks if ticks else 0.0 for r in HOLD_REASONS}
 
 
 @dataclass(frozen=True)
@@ -116,7 +137,6 @@ class ReliabilityRule:
         self._residual_stops = 0  # residual stops in a row
         self._residual = _RunningMeanSquare(self._residual_forget)
         self._by_residual = False
-        self._has_compensated = False
         self._still = False  # the target hardly moved at the last scored tick
 
     @property
@@ -133,7 +153,7 @@ class ReliabilityRule:
             return "residual"
         if self._still:
             return "still"
-        return "prediction" if self._has_compensated else "learning"
+        return "learning" if self._scored < self._warmup else "prediction"
 
     @property
     def unstable(self) -> bool:
@@ -180,7 +200,6 @@ class ReliabilityRule:
                 and error_mm < p.resume_ratio * motion_mm
             ):
                 self._stopped = None
-                self._has_compensated = True
         return self.ok
 
     def _residual_too_large(self, residual_mm: float, engaged: bool, motion_mm: float) -> bool:

@@ -18,6 +18,7 @@ from control_core.latency import LatencyEstimate
 from control_core.metrics import axis_metrics
 from control_core.plants import make_couch_model
 from control_core.profile import AXES, Profile, Simulation, Tuning
+from control_core.reliability import hold_code
 from control_core.signals.trajectory import Trajectory
 
 
@@ -40,6 +41,9 @@ class SimulationRun:
     velocity_mm_s : ndarray (n, m)
         True couch velocity.
     violation : ndarray of bool (n, m)
+    hold : ndarray of int (n, m)
+        Why the reliability rule held each axis, as ``control_core.reliability.hold_code``
+        (0 not held).
     beam_on, compensating, target_seen, prediction_ok, fault : ndarray of bool (n,)
         ``fault``: the chain latched a fault (a controller out of fallback, or an axis whose
         closed loop kept failing: ``CouchChain.unstable_axes``); compensation stays off.
@@ -60,6 +64,7 @@ class SimulationRun:
     drive_v: np.ndarray
     velocity_mm_s: np.ndarray
     violation: np.ndarray
+    hold: np.ndarray
     beam_on: np.ndarray
     compensating: np.ndarray
     target_seen: np.ndarray
@@ -105,6 +110,7 @@ def run_simulation(
         for name in ("couch", "measured", "predicted", "reference", "u", "drive", "velocity")
     }
     violation = np.zeros((n, m), dtype=bool)
+    hold = np.zeros((n, m), dtype=int)
     beam_on = np.zeros(n, dtype=bool)
     compensating = np.zeros(n, dtype=bool)
     seen = np.zeros(n, dtype=bool)
@@ -127,6 +133,7 @@ def run_simulation(
             rec["reference"][k, i] = tick.reference_mm
             rec["u"][k, i] = tick.u_v
             violation[k, i] = tick.violation
+            hold[k, i] = hold_code(tick.hold_reason)
             failures += not tick.solver_ok
         rec["drive"][k] = drive
         beam_on[k], compensating[k], seen[k] = out.beam_on, out.compensating, visible
@@ -150,6 +157,7 @@ def run_simulation(
         drive_v=rec["drive"],
         velocity_mm_s=rec["velocity"],
         violation=violation,
+        hold=hold,
         beam_on=beam_on,
         compensating=compensating,
         target_seen=seen,

@@ -27,7 +27,7 @@ import numpy as np
 
 from control_core.chain import CouchChain, TickOutput
 from control_core.profile import AXES, Profile, Tuning
-from control_core.reliability import ReliabilityParams
+from control_core.reliability import ReliabilityParams, hold_code
 from server.faults import FaultLatch
 from server.hardware.base import AppliedCommand, Drive, DriveCommand, DriveReading, Source
 from server.loop_stats import LoopStats
@@ -138,6 +138,7 @@ def log_row(
             float(applied.velocity_v[i]),
             position,
             tick.reference_mm,
+            float(hold_code(tick.hold_reason)),
         ]
     return tuple(row)
 

@@ -26,11 +26,17 @@ AXIS_FIELDS: tuple[str, ...] = (
     "applied_v",
     "measured_mm",
     "reference_mm",
+    "hold",
 )
 """Per-axis columns, each prefixed ``<axis>_``: target, couch position, predicted target,
 residual error = target + couch, controller output (linear domain), drive voltage requested
 (absolute), drive voltage applied after the drive's own limiting, potentiometer reading, couch
-reference when the command acts."""
+reference when the command acts, and why the reliability rule holds the axis as a code
+(``control_core.reliability.hold_code``: 0 not held, 1 learning, 2 still, 3 prediction,
+4 residual)."""
+
+CODE_FIELDS: tuple[str, ...] = ("hold",)
+"""Per-axis columns that hold whole-number codes, not measurements."""
 
 
 def log_header() -> list[str]:

@@ -30,6 +30,7 @@ def log_table(run: SimulationRun) -> np.ndarray:
         "applied_v": run.drive_v,  # the simulated couch applies what it is sent
         "measured_mm": run.measured_mm,
         "reference_mm": run.reference_mm,
+        "hold": run.hold,
     }
     columns = [
         run.trajectory.t_s,

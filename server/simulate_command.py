@@ -9,7 +9,10 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
 from control_core.profile import PLANT_MODELS, Profile, Tuning
+from control_core.reliability import HOLD_CODES, held_fractions
 from control_core.signals.scenarios import SCENARIOS
 from control_core.simulation import (
     SimulationRun,
@@ -89,6 +92,11 @@ def simulation_result(run: SimulationRun, profile: Profile, tuning: Tuning, wall
         "gating": asdict(gating_of(run, tuning))
         | {"method": tuning.gating.method, "threshold_mm": tuning.gating.threshold_mm},
         "solver_failures": run.solver_failures,
+        "compensating_fraction": float(run.compensating.mean()),
+        "held_fraction": {
+            axis: held_fractions(np.bincount(run.hold[:, i], minlength=HOLD_CODES), len(run.hold))
+            for i, axis in enumerate(run.axes)
+        },
         "latency": {
             "mode": "auto" if tuning.latency_s == "auto" else "fixed",
             "axes": {
@@ -145,6 +153,13 @@ def format_table(result: dict) -> str:
         f"{100 * g['duty_cycle']:.1f} % of the time, {g['switch_count']} switches, "
         f"{g['short_on_periods']} short beam-on periods of {g['beam_on_periods']}",
     ]
+    lines.append(
+        f"Compensating {100 * result['compensating_fraction']:.1f} % of the time; "
+        "held by the reliability rule:"
+    )
+    for axis, held in result["held_fraction"].items():
+        reasons = [f"{reason} {100 * f:.1f} %" for reason, f in held.items() if f > 0]
+        lines.append(f"  {axis:<5} {', '.join(reasons) or 'never'}")
     lines.append(f"Latency ({result['latency']['mode']}), at the end of the run:")
     for axis, lat in result["latency"]["axes"].items():
         est = "not enough motion to estimate"

@@ -23,8 +23,9 @@ from pathlib import Path
 from typing import Any
 
 from control_core.profile import AXES
+from control_core.reliability import HOLD_CODES, held_fractions
 from server.database import connect, insert_audit, now_iso
-from server.log_format import TICK_FIELDS, log_header
+from server.log_format import CODE_FIELDS, TICK_FIELDS, log_header
 
 logger = logging.getLogger(__name__)
 
@@ -32,12 +33,16 @@ STOP_TIMEOUT_S = 2.0
 """Longest wait (s) in ``stop_session()`` for the writer to commit the session's rows."""
 
 _COLUMNS: tuple[str, ...] = tuple(log_header())
-_SPECS: tuple[str | None, ...] = (
-    (".3f",) + (None,) * (len(TICK_FIELDS) - 1) + (".4f",) * (len(_COLUMNS) - len(TICK_FIELDS))
+_CODE_COLUMNS = {f"{axis}_{field}" for axis in AXES for field in CODE_FIELDS}
+_SPECS: tuple[str | None, ...] = tuple(
+    ".3f" if c == "t" else None if c in TICK_FIELDS else ".0f" if c in _CODE_COLUMNS else ".4f"
+    for c in _COLUMNS
 )
-"""Format of each column: ``t`` 3 decimals, flags (``None``) as 0/1, the rest 4 decimals."""
+"""Format of each column: ``t`` 3 decimals, flags (``None``) as 0/1, codes as whole numbers,
+the rest 4 decimals."""
 _BEAM_ON = _COLUMNS.index("beam_on")
 _ERROR_COLUMNS: tuple[int, ...] = tuple(_COLUMNS.index(f"{axis}_error_mm") for axis in AXES)
+_HOLD_COLUMNS: tuple[int, ...] = tuple(_COLUMNS.index(f"{axis}_hold") for axis in AXES)
 
 
 class StorageError(RuntimeError):
@@ -66,9 +71,11 @@ class SessionInfo:
     duration_s : float or None
         ``stopped_at - started_at`` (s); ``None`` while recording.
     stats : dict
-        ``{"axes": {axis: {"rmse_mm", "max_abs_mm", "n"}}, "beam_on_fraction"}`` over the
-        committed rows; non-finite errors are skipped, ``None`` where there is nothing to
-        count.
+        ``{"axes": {axis: {"rmse_mm", "max_abs_mm", "n", "held_fraction"}},
+        "beam_on_fraction"}`` over the committed rows; non-finite errors are skipped, ``None``
+        where there is nothing to count. ``held_fraction`` is, per hold reason (learning,
+        still, prediction, residual), the fraction of rows the reliability rule held the axis
+        for it.
     """
 
     id: int
@@ -124,6 +131,9 @@ class _Tally:
     n: list[int] = field(default_factory=lambda: [0] * len(AXES))
     sum_sq: list[float] = field(default_factory=lambda: [0.0] * len(AXES))
     max_abs: list[float] = field(default_factory=lambda: [0.0] * len(AXES))
+    holds: list[list[int]] = field(  # per axis, rows with each hold code
+        default_factory=lambda: [[0] * HOLD_CODES for _ in AXES]
+    )
 
     def add(self, row: Sequence[float]) -> tuple[int, int, str] | None:
         """Count one row; return its ``ticks`` record (session_id, seq, line), None if malformed."""
@@ -142,6 +152,10 @@ class _Tally:
                 self.n[i] += 1
                 self.sum_sq[i] += error * error
                 self.max_abs[i] = max(self.max_abs[i], abs(error))
+        for i, column in enumerate(_HOLD_COLUMNS):
+            code = row[column]
+            if math.isfinite(code) and 0 <= code < HOLD_CODES:
+                self.holds[i][int(code)] += 1
         return self.recording.session_id, self.rows, line
 
     @property
@@ -156,6 +170,7 @@ class _Tally:
                 "rmse_mm": math.sqrt(self.sum_sq[i] / self.n[i]) if self.n[i] else None,
                 "max_abs_mm": self.max_abs[i] if self.n[i] else None,
                 "n": self.n[i],
+                "held_fraction": held_fractions(self.holds[i], self.rows),
             }
             for i, axis in enumerate(AXES)
         }

@@ -43,12 +43,17 @@ def test_json_has_the_contract_keys():
     assert result["duration_s"] == pytest.approx(20.0)
     assert result["zones"][0]["name"] == "normal-1"
     assert set(result["zones"][0]["axes"]["long"]) >= set(METRIC_KEYS)
+    held = result["held_fraction"]["long"]
+    assert set(held) == {"learning", "still", "prediction", "residual"}
+    assert 0.05 < held["learning"] + held["still"] < 0.2  # the first ~2 s of 20 s
+    assert result["compensating_fraction"] == pytest.approx(1.0 - sum(held.values()), abs=0.01)
 
 
 def test_table_is_readable(tmp_path):
     proc = couchtrack("simulate", "--scenario", "paper-sinusoid", "--duration", "10")
     assert proc.returncode == 0, proc.stderr
     assert "RMSE" in proc.stdout and "normal-1" in proc.stdout and "Gating" in proc.stdout
+    assert "held by the reliability rule" in proc.stdout and "learning" in proc.stdout
 
 
 def test_out_dir_has_log_and_plots(tmp_path):
@@ -65,6 +70,8 @@ def test_out_dir_has_log_and_plots(tmp_path):
             assert f"{axis}_{field}" in header
     rows = (out / "log.csv").read_text().splitlines()[1:]
     assert len(rows) == 400  # 8 s at 50 Hz
+    hold = [row.split(",")[header.index("long_hold")] for row in rows]
+    assert hold[0] == "1" and hold[-1] == "0"  # learning at the start, compensating at 8 s
     for png in ("tracking.png", "control.png"):
         data = (out / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000

@@ -12,7 +12,7 @@ import pytest
 from control_core import chain as chain_module
 from control_core.chain import HOMED_MM
 from control_core.profile import AXES, with_changes
-from control_core.reliability import ReliabilityParams
+from control_core.reliability import ReliabilityParams, hold_code
 from server.control_loop import MISSES_IN_A_ROW_FAULT, ControlLoop, TickRecord
 from server.hardware.base import HardwareError
 from server.hardware.sim_drive import SimDrive
@@ -205,3 +205,5 @@ def test_an_unstable_loop_returns_the_couch_then_latches_loop_unstable(monkeypat
     assert np.abs(np.diff(couch[latched:], axis=0)).max() < 0.2  # then at rest: no oscillation
     assert not records.column("compensating", latched).any()
     assert not records.column("beam_on", latched).any()
+    for axis in named:  # the log says why: the measured residual
+        assert (records.column(f"{axis}_hold", latched) == hold_code("residual")).all()

@@ -6,7 +6,14 @@ import pytest
 from control_core import chain as chain_module
 from control_core.chain import HOME_SPEED_MM_S, HOMED_MM
 from control_core.profile import with_changes
-from control_core.reliability import ReliabilityParams, ReliabilityRule
+from control_core.reliability import (
+    HOLD_CODES,
+    HOLD_REASONS,
+    ReliabilityParams,
+    ReliabilityRule,
+    held_fractions,
+    hold_code,
+)
 from control_core.signals.scenarios import builtin_scenario
 from control_core.signals.trajectory import Trajectory, Zone
 from control_core.simulation import run_simulation
@@ -161,10 +168,23 @@ def white_noise(seconds=60.0, std_mm=3.0):
     )
 
 
+def test_hold_codes_number_every_reason_once_and_count_back_to_fractions():
+    codes = [hold_code(reason) for reason in (None, *HOLD_REASONS)]
+    assert codes == list(range(HOLD_CODES)) == [0, 1, 2, 3, 4]
+    assert held_fractions([10, 20, 0, 50, 20], 100) == {
+        "learning": 0.2,
+        "still": 0.0,
+        "prediction": 0.5,
+        "residual": 0.2,
+    }
+    assert held_fractions([0] * HOLD_CODES, 0) == dict.fromkeys(HOLD_REASONS, 0.0)
+
+
 def test_white_noise_stops_compensation_and_is_no_worse_than_standing_still():
     run = closed_loop(white_noise())
     t = run.trajectory.t_s
     assert not run.prediction_ok[t > 10.0].any()  # stopped within 10 s and stays stopped
+    assert (run.hold[t > 10.0, 0] == hold_code("prediction")).all()  # and says why
     late = t > 15.0
     residual = np.sqrt(np.mean(run.error_mm[late, 0] ** 2))
     still = np.sqrt(np.mean((run.target_mm[late, 0] + run.couch_mm[late, 0].mean()) ** 2))
@@ -180,6 +200,8 @@ def test_regular_breathing_compensates_after_learning_and_never_stops():
     assert started * TS < 6.0  # learning: warm-up plus the running error settling
     assert run.prediction_ok[started:].all()
     assert np.abs(run.couch_mm[: started - 1]).max() < 0.05  # still while learning
+    assert set(run.hold[:started].ravel()) == {hold_code("learning")}
+    assert not run.hold[started:].any()
 
 
 def lagging_drive_run():

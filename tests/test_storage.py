@@ -158,6 +158,23 @@ def test_stats_match_numpy(recorder: Recorder):
     assert json.loads(json.dumps(info.to_json()))["stats"] == info.stats
 
 
+def test_hold_codes_are_whole_numbers_in_the_log_and_fractions_in_the_stats(recorder):
+    codes = np.repeat([1, 0, 3, 4, 2, 0], [50, 200, 30, 20, 10, 190])  # 500 rows on long
+    column = HEADER.index("long_hold")
+    session_id = start(recorder)
+    for k, code in enumerate(codes):
+        row = list(tick(k * 0.02))
+        row[column] = float(code)
+        recorder.record(row)
+    info = recorder.stop_session("alice")
+
+    logged = [r[column] for r in log_rows(recorder, session_id)[1:]]
+    assert logged == [str(c) for c in codes]
+    held = info.stats["axes"]["long"]["held_fraction"]
+    assert held == {"learning": 0.1, "still": 0.02, "prediction": 0.06, "residual": 0.04}
+    assert set(info.stats["axes"]["lat"]["held_fraction"].values()) == {0.0}
+
+
 def test_second_start_and_unknown_ids_raise(recorder: Recorder):
     session_id = start(recorder)
     with pytest.raises(SessionActive):
