@@ -17,14 +17,17 @@ Rule, per axis, evaluated every tick on running RMS values (``ScoredPredictor``)
   least ``min_stop_s`` (default 5 s): hysteresis and a dwell stop chatter;
 - an axis whose target hardly moves (``motion < min_motion_mm``) is not worth compensating
   and stays stopped;
-- **measured residual**: once ``residual_warmup_s`` (default 8 s, two breaths) of samples
-  have been scored, so that the motion is known, and the axis has compensated for
-  ``residual_settle_s`` (default 1 s) after the blend into compensation, it stops when the
-  running RMS of the measured residual (same memory as the motion) exceeds
-  ``residual_stop_ratio * motion`` (default 1.5: clearly worse than standing still; at 1,
-  the stops and re-engagements on irregular breathing cost more than they saved, measured
-  on the corpus). A closed loop that failed once will likely fail again, so each such stop
-  in a row doubles the dwell before resuming (5, 10, 20 ... s, at most ``max_stop_s``);
+- **measured residual**: once the axis has compensated for ``residual_settle_s`` (default
+  1 s) after the blend into compensation, it stops when the running RMS of the measured
+  residual (memory ``residual_memory_s``) exceeds ``residual_stop_ratio * motion`` (default
+  1.5: clearly worse than standing still; at 1, the stops and re-engagements on irregular
+  breathing cost more than they saved, measured on the corpus). Until ``residual_warmup_s``
+  (default 8 s, two breaths) of samples have been scored the motion is not well known yet,
+  and the threshold is ``residual_early_stop_ratio * motion`` (default 3): on the corpus
+  the early ratio never exceeded 1.8 (22 runs), while a drive 0.3-0.5 s slower than
+  modelled passes 3 within 3.6-5.2 s of scoring and reaches 6-13. A closed loop that
+  failed once will likely fail again, so each such stop in a row doubles the dwell before
+  resuming (5, 10, 20 ... s, at most ``max_stop_s``);
   ``residual_clear_s`` (default 60 s) of compensating without one resets the doubling.
   After such a stop the controller's loop itself is suspect, so the chain returns the couch
   without it: a slow proportional move back to where compensation started. After
@@ -81,6 +84,7 @@ class ReliabilityParams:
     warmup_s: float = 1.0
     min_motion_mm: float = 0.2
     residual_stop_ratio: float = 1.5
+    residual_early_stop_ratio: float = 3.0
     residual_settle_s: float = 1.0
     residual_warmup_s: float = 8.0
     residual_memory_s: float = 4.0
@@ -93,8 +97,8 @@ class ReliabilityParams:
             raise ValueError("need 0 < resume_ratio < stop_ratio <= 2")
         if self.min_stop_s < 0 or self.warmup_s < 0 or self.min_motion_mm < 0:
             raise ValueError("min_stop_s, warmup_s and min_motion_mm must be >= 0")
-        if not 0 < self.residual_stop_ratio <= 10:
-            raise ValueError("need 0 < residual_stop_ratio <= 10")
+        if not 0 < self.residual_stop_ratio <= self.residual_early_stop_ratio <= 10:
+            raise ValueError("need 0 < residual_stop_ratio <= residual_early_stop_ratio <= 10")
         if min(self.residual_settle_s, self.residual_warmup_s, self.residual_clear_s) < 0:
             raise ValueError("residual_settle_s, residual_warmup_s, residual_clear_s must be >= 0")
         if not self.residual_memory_s > 0 or self.max_stop_s < self.min_stop_s:
@@ -213,10 +217,11 @@ class ReliabilityRule:
             self._residual.add(residual_mm)
         if self._residual.count >= self._residual_clear:
             self._residual_stops = 0
+        p = self._params
+        warm = self._scored >= self._residual_warmup
+        ratio = p.residual_stop_ratio if warm else p.residual_early_stop_ratio
         return (
-            self._scored >= self._residual_warmup
-            and self._residual.count >= self._residual_settle
-            and self._residual.rms > self._params.residual_stop_ratio * motion_mm
+            self._residual.count >= self._residual_settle and self._residual.rms > ratio * motion_mm
         )
 
     def _stop(self, residual: bool) -> None:

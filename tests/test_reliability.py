@@ -102,11 +102,14 @@ def test_a_residual_below_the_stop_ratio_never_stops():
     assert engaged_until_residual_stop(rule, 0.95 * p.residual_stop_ratio, seconds=120.0) is None
 
 
-def test_the_residual_is_not_judged_before_the_motion_is_known():
+def test_before_the_motion_is_known_only_a_residual_above_the_early_ratio_stops():
     p = ReliabilityParams()
     rule = started(p)  # scored only warmup_s so far
-    stopped_after = engaged_until_residual_stop(rule, 2.0 * p.residual_stop_ratio)
+    stopped_after = engaged_until_residual_stop(rule, 0.99 * p.residual_early_stop_ratio)
     assert stopped_after == pytest.approx(p.residual_warmup_s - p.warmup_s, abs=2 * TS)
+    rule = started(p)
+    stopped_after = engaged_until_residual_stop(rule, 1.1 * p.residual_early_stop_ratio)
+    assert stopped_after == pytest.approx(p.residual_settle_s, abs=2 * TS)
 
 
 def test_residual_stops_in_a_row_double_the_dwell():
@@ -144,7 +147,15 @@ def test_a_prediction_stop_is_not_a_residual_stop():
     assert not rule.stopped_by_residual and rule.hold_reason == "prediction"
 
 
-@pytest.mark.parametrize("kwargs", [{"stop_ratio": 0.4}, {"resume_ratio": 0.0}, {"min_stop_s": -1}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"stop_ratio": 0.4},
+        {"resume_ratio": 0.0},
+        {"min_stop_s": -1},
+        {"residual_early_stop_ratio": 1.0},  # below residual_stop_ratio
+    ],
+)
 def test_bad_params_are_refused(kwargs):
     with pytest.raises(ValueError):
         ReliabilityParams(**kwargs)
@@ -221,11 +232,14 @@ def worst_ratio(run):
 def test_an_oscillating_closed_loop_is_stopped_and_homes_without_the_controller(monkeypatch):
     guarded = lagging_drive_run()
     monkeypatch.setattr(
-        chain_module, "ReliabilityParams", lambda: ReliabilityParams(residual_warmup_s=1e9)
+        chain_module, "ReliabilityParams", lambda: ReliabilityParams(residual_settle_s=1e9)
     )
     unguarded = lagging_drive_run()
-    # measured: 2.8 against 8.5 (lat, whose own motion is 0.15 of long's)
-    assert worst_ratio(guarded) < 0.4 * worst_ratio(unguarded)
+    # measured: 1.7 against 8.5 (lat, whose own motion is 0.15 of long's)
+    assert worst_ratio(guarded) < 0.3 * worst_ratio(unguarded)
+    # the first stop comes before the 8 s residual warm-up, by the early threshold
+    first_stop = guarded.trajectory.t_s[np.argmax((guarded.hold == hold_code("residual")).any(1))]
+    assert first_stop < 6.0  # measured 5.06 s: compensating from 2.1 s
     assert guarded.compensating.mean() < 0.3 < unguarded.compensating.mean()
     # stopped for a second or more: no oscillation left, only the slow return
     n = ticks(1.0)
@@ -233,7 +247,7 @@ def test_an_oscillating_closed_loop_is_stopped_and_homes_without_the_controller(
     stopped_long = idle >= n
     assert stopped_long[guarded.trajectory.t_s > 10.0].mean() > 0.5
     assert np.abs(guarded.velocity_mm_s[stopped_long]).max() < 1.2 * HOME_SPEED_MM_S
-    # three stops in a row: every axis returned, then the chain latched (measured at 35 s)
+    # three stops in a row: every axis returned, then the chain latched (measured at 32 s)
     latched = int(np.argmax(guarded.fault))
     assert guarded.fault[latched:].all() and not guarded.compensating[latched:].any()
     assert np.abs(guarded.couch_mm[latched:]).max() < 1.5 * HOMED_MM
