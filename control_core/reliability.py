@@ -67,6 +67,11 @@ def hold_code(reason: HoldReason | None) -> int:
     return 0 if reason is None else 1 + HOLD_REASONS.index(reason)
 
 
+def hold_reason_of(code: float) -> HoldReason | None:
+    """The reason a :func:`hold_code` stands for (a log's number, e.g. ``3.0``); None for 0."""
+    return None if code == 0 else HOLD_REASONS[int(code) - 1]
+
+
 def held_fractions(code_counts: Sequence[int], ticks: int) -> dict[str, float]:
     """Fraction (0 to 1) of ``ticks`` that the rule held an axis, by reason, from the number
     of ticks with each :func:`hold_code` (``code_counts[code]``, codes 0-4); zeros when

@@ -80,8 +80,6 @@ class TickRecord:
         Per axis, the predictor steering it.
     predictor_error_mm : dict of str to float
         Per axis, running RMS prediction error (mm; NaN until known).
-    hold_reasons : dict of str to str or None
-        Per axis, why the reliability rule holds it (``AxisTick.hold_reason``).
     """
 
     tick: int
@@ -90,7 +88,6 @@ class TickRecord:
     faults: tuple[str, ...]
     predictors: dict[str, str]
     predictor_error_mm: dict[str, float]
-    hold_reasons: dict[str, str | None]
 
 
 def unstable_message(axes: tuple[str, ...]) -> str:
@@ -392,7 +389,6 @@ class ControlLoop:
             faults=self.faults.codes(),
             predictors=chain.predictors_in_use(),
             predictor_error_mm={a: out.axes[a].predictor_error_mm for a in AXES},
-            hold_reasons={a: out.axes[a].hold_reason for a in AXES},
         )
         self.latest = record
         for sink in self._sinks:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 from control_core.chain import ChainConfigError
 from control_core.profile import AXES, Profile
+from control_core.reliability import hold_reason_of
 from server.auth import TokenStore, User, UserStore
 from server.control_loop import ControlLoop
 from server.database import database_path
@@ -183,7 +184,7 @@ class Runtime:
                     "predictor_error_mm": finite_or_none(latest.predictor_error_mm[axis])
                     if latest
                     else None,
-                    "hold_reason": latest.hold_reasons[axis] if latest else None,
+                    "hold_reason": hold_reason_of(frame[f"{axis}_hold"]) if latest else None,
                     "latency_s": latency[axis][0],
                     "latency_estimate_s": latency[axis][1].total_latency_s,
                 }

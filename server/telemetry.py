@@ -16,6 +16,8 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 
+from control_core.profile import AXES
+from control_core.reliability import hold_reason_of
 from server.control_loop import TickRecord
 from server.log_format import log_header
 
@@ -44,7 +46,7 @@ def frame_of(record: TickRecord) -> dict:
     frame["predictor_error_mm"] = {
         a: finite_or_none(v) for a, v in record.predictor_error_mm.items()
     }
-    frame["hold_reasons"] = record.hold_reasons
+    frame["hold_reasons"] = {a: hold_reason_of(frame[f"{a}_hold"]) for a in AXES}
     return frame
 
 

@@ -13,6 +13,7 @@ from control_core.reliability import (
     ReliabilityRule,
     held_fractions,
     hold_code,
+    hold_reason_of,
 )
 from control_core.signals.scenarios import builtin_scenario
 from control_core.signals.trajectory import Trajectory, Zone
@@ -182,6 +183,7 @@ def white_noise(seconds=60.0, std_mm=3.0):
 def test_hold_codes_number_every_reason_once_and_count_back_to_fractions():
     codes = [hold_code(reason) for reason in (None, *HOLD_REASONS)]
     assert codes == list(range(HOLD_CODES)) == [0, 1, 2, 3, 4]
+    assert [hold_reason_of(float(code)) for code in codes] == [None, *HOLD_REASONS]
     assert held_fractions([10, 20, 0, 50, 20], 100) == {
         "learning": 0.2,
         "still": 0.0,
