@@ -55,12 +55,26 @@ def test_compensates_the_emulated_couch_from_the_stream(rig):
 
 
 RAMP_V = PROFILE.interface.max_acceleration_mm_s2 * PROFILE.ts_s / PROFILE.model.gain_mm_s_per_v
+LOG_ROUNDING_V = 1e-3  # 4-decimal drive voltages mapped back through f_pos, f_neg ~0.3
+
+
+def commanded_v(drive_v: np.ndarray) -> np.ndarray:
+    """The linear-domain command after the interlocks (V) that the dead-zone inverse turned
+    into the logged drive voltages ``drive_v`` (within ``small_offset_v`` where the request
+    is zero motion). The log's ``u_v`` is the controller's output before the interlocks."""
+    c = PROFILE.compensator
+    rel = drive_v - PROFILE.interface.v_zero
+    return np.where(
+        rel > 0,
+        (rel - c.pos_offset_v) / c.f_pos,
+        np.where(rel < 0, (rel + c.neg_offset_v) / c.f_neg, 0.0),
+    )
 
 
 def assert_stopped_safely(rig: Rig, session_id: int, code: str) -> None:
     """After ``code`` latched: no automatic re-arm, and in the session log the beam permit
-    is off from the tick the fault was detected, the command ramps to rest within the
-    acceleration limit, and no row was lost."""
+    is off from the tick the fault was detected, the command sent to the drive ramps to rest
+    within the acceleration limit, and no row was lost."""
     time.sleep(1.5)  # the condition is gone by now; nothing re-arms by itself
     status = rig.status()
     assert code in [f["code"] for f in status["faults"]] and not status["compensating"]
@@ -71,8 +85,9 @@ def assert_stopped_safely(rig: Rig, session_id: int, code: str) -> None:
     assert log["fault"][first] == 1 and log["fault"][first:].all()
     assert not log["beam_on"][first:].any()  # held from the detecting tick on
     for axis in ("lat", "long", "vert"):
-        u = log[f"{axis}_u_v"][first - 1 :]
-        assert np.abs(np.diff(u)).max() <= RAMP_V + 1e-6, axis
+        u = commanded_v(log[f"{axis}_drive_v"][first - 1 :])
+        ramp_tolerance = PROFILE.compensator.small_offset_v + LOG_ROUNDING_V
+        assert np.abs(np.diff(u)).max() <= RAMP_V + ramp_tolerance, axis
         assert u[-1] == 0.0 and log[f"{axis}_drive_v"][-1] == PROFILE.interface.v_zero
     assert len(log["t"]) == stopped["rows"]
 
@@ -137,10 +152,10 @@ def test_range_limit_reached(rig):
             rig.tracker.offset_mm = np.array([0.0, step, 0.0])
             time.sleep(0.05)
         rig.wait_fault("range_limit")
+        assert_stopped_safely(rig, session_id, "range_limit")
     finally:
         rig.tracker.offset_mm = np.zeros(3)
-    assert_stopped_safely(rig, session_id, "range_limit")
-    rig.restart_emulator()  # the couch rests at its range end: start the next test afresh
+        rig.restart_emulator()  # the couch rests at its range end: start the next test afresh
 
 
 def test_emulator_killed_mid_run(rig):
@@ -156,7 +171,10 @@ def test_solver_forced_to_fail(tmp_path):
     ``solver_failure`` latches."""
     text = (REPO / "profiles" / "elekta-precise-clinical.toml").read_text()
     path = tmp_path / "one-iteration.toml"
-    path.write_text(text.replace("max_iter = 4000", "max_iter = 1"))
+    # This machine's stalls must not latch drive_comm_lost first: a lenient drive timeout.
+    lenient = text.replace("timeout_s = 0.008", "timeout_s = 0.015")
+    lenient = lenient.replace("max_failures = 5", "max_failures = 25")
+    path.write_text(lenient.replace("max_iter = 4000", "max_iter = 1"))
     rig = Rig(tmp_path / "data", PROFILE, profile_arg=str(path))
     try:
         session_id = rig.start_session("solver")
