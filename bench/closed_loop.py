@@ -9,7 +9,7 @@
    the fixed setting.
 4. breath-regular on a drive slower than modelled (the MPC oscillates): residual over
    uncompensated and the time spent compensating, with the residual check of the rule.
-Run: .venv/bin/python bench/closed_loop.py [--seeds 0 1]
+Run: .venv/bin/python bench/closed_loop.py [--seeds 0 1] [--horizon S]
 """
 
 from __future__ import annotations
@@ -33,14 +33,16 @@ def simulate(trace: str, seed: int, **tuning_changes) -> SimulationRun:
     return run_simulation(trajectory, profile, tuning, profile.simulation, seed=seed)
 
 
-def corpus_table(seeds: list[int]) -> int:
-    """Print residual / uncompensated per trace and axis; return the number over the goal."""
+def corpus_table(seeds: list[int], horizon_s: float | None) -> int:
+    """Print residual / uncompensated per trace and axis, at MPC horizon ``horizon_s`` (s;
+    None: the profile's); return the number over the goal."""
+    changes = {} if horizon_s is None else {"horizon_s": horizon_s}
     print("| trace | seed | residual / uncompensated per axis | worst | <= 0.4 | fault latched |")
     print("| --- | --- | --- | --- | --- | --- |")
     over = 0
     for trace in CORPUS:
         for seed in seeds:
-            run = simulate(trace, seed, predictor="auto")
+            run = simulate(trace, seed, predictor="auto", **changes)
             metrics = run_metrics(run)
             ratios = {a: m["rmse_mm"] / m["uncompensated_rmse_mm"] for a, m in metrics.items()}
             worst = max(ratios.values())
@@ -134,8 +136,11 @@ def slow_drive() -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument(
+        "--horizon", type=float, help="MPC horizon of the corpus runs (s; default: profile)"
+    )
     args = parser.parse_args()
-    over = corpus_table(args.seeds)
+    over = corpus_table(args.seeds, args.horizon)
     print(f"\ntraces over the goal: {over}")
     paper_sinusoid()
     latency()
