@@ -148,13 +148,15 @@ def test_range_limit_reached(rig):
     """The target drifts 45 mm (at 15 mm/s): following it takes the couch past its 40 mm."""
     session_id = inject(rig, "range")
     try:
-        for step in np.linspace(0.0, -45.0, 60):
-            rig.tracker.offset_mm = np.array([0.0, step, 0.0])
-            time.sleep(0.05)
-        rig.wait_fault("range_limit")
+        try:
+            for step in np.linspace(0.0, -45.0, 60):
+                rig.tracker.offset_mm = np.array([0.0, step, 0.0])
+                time.sleep(0.05)
+            rig.wait_fault("range_limit")
+        finally:
+            rig.tracker.offset_mm = np.zeros(3)
         assert_stopped_safely(rig, session_id, "range_limit")
     finally:
-        rig.tracker.offset_mm = np.zeros(3)
         rig.restart_emulator()  # the couch rests at its range end: start the next test afresh
 
 
