@@ -172,11 +172,17 @@ def test_solver_forced_to_fail(tmp_path):
     """A profile whose OSQP may take one iteration: every solve fails, the fallback runs out,
     ``solver_failure`` latches."""
     text = (REPO / "profiles" / "elekta-precise-clinical.toml").read_text()
+    changes = {
+        "max_iter = 4000": "max_iter = 1",
+        # This machine's stalls must not latch drive_comm_lost first: a lenient drive timeout.
+        "timeout_s = 0.008": "timeout_s = 0.015",
+        "max_failures = 5": "max_failures = 25",
+    }
+    for old, new in changes.items():
+        assert text.count(old) == 1, f"the profile no longer has exactly one {old!r}"
+        text = text.replace(old, new)
     path = tmp_path / "one-iteration.toml"
-    # This machine's stalls must not latch drive_comm_lost first: a lenient drive timeout.
-    lenient = text.replace("timeout_s = 0.008", "timeout_s = 0.015")
-    lenient = lenient.replace("max_failures = 5", "max_failures = 25")
-    path.write_text(lenient.replace("max_iter = 4000", "max_iter = 1"))
+    path.write_text(text)
     rig = Rig(tmp_path / "data", PROFILE, profile_arg=str(path))
     try:
         session_id = rig.start_session("solver")
