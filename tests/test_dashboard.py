@@ -677,6 +677,15 @@ def test_session_start_stop_and_downloads(page, dashboard, tmp_path):
         if rmse is not None:
             shown = cells.nth(4 + i).inner_text()
             assert number_in(shown) == pytest.approx(rmse, abs=0.011), (axis, shown, rmse)
+    for i, axis in enumerate(AXES):  # held while moving; "still" only in the title
+        held = info["stats"]["axes"][axis]["held_fraction"]
+        cell = cells.nth(7 + i)
+        moving = 100 * (held["learning"] + held["prediction"] + held["residual"])
+        assert number_in(cell.inner_text()) == pytest.approx(moving, abs=0.051), (axis, held)
+        title = cell.get_attribute("title")
+        for reason, fraction in held.items():
+            if fraction > 0:
+                assert f"{100 * fraction:.1f} %" in title, (axis, reason, title)
 
     with page.expect_download() as download:
         row.locator("a.download-csv").click()

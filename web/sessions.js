@@ -12,9 +12,31 @@ const PERIOD_MS = 3000;
 
 const $ = (id) => document.getElementById(id);
 
+/** Hold reasons of the reliability rule, as the session stats name them, in words. */
+const HOLD_WORDS = {
+  learning: "learning",
+  prediction: "prediction worse than standing still",
+  residual: "residual worse than standing still",
+  still: "nothing to compensate",
+};
+
+/** Percent of the session an axis was held while it moved (learning, prediction or
+ * residual; "still" axes have nothing to compensate), with every reason in the title. */
+function heldCell(heldFraction) {
+  if (!heldFraction) return h("td", { className: "num held" }, DASH);
+  const moving = ["learning", "prediction", "residual"].reduce((sum, r) => sum + (heldFraction[r] ?? 0), 0);
+  const reasons = Object.entries(heldFraction)
+    .filter(([, fraction]) => fraction > 0)
+    .map(([reason, fraction]) => `${HOLD_WORDS[reason] ?? reason} ${fixed(100 * fraction, 1)} %`);
+  const title = reasons.length ? `held: ${reasons.join(", ")}` : "never held";
+  return h("td", { className: "num held", title }, fixed(100 * moving, 1));
+}
+
 function row(session) {
   const id = session.id;
-  const rmse = AXES.map((axis) => h("td", { className: "num" }, fixed(session.stats?.axes?.[axis]?.rmse_mm)));
+  const axes = AXES.map((axis) => session.stats?.axes?.[axis]);
+  const rmse = axes.map((stats) => h("td", { className: "num" }, fixed(stats?.rmse_mm)));
+  const held = axes.map((stats) => heldCell(stats?.held_fraction));
   return h(
     "tr",
     { dataset: { sessionId: String(id) } },
@@ -23,6 +45,7 @@ function row(session) {
     h("td", { className: "num" }, fixed(session.duration_s, 1)),
     h("td", {}, h("span", { className: "chip", dataset: { status: session.status } }, session.status)),
     ...rmse,
+    ...held,
     h(
       "td",
       { className: "downloads" },
