@@ -9,7 +9,7 @@
    the fixed setting.
 4. breath-regular on a drive slower than modelled (the MPC oscillates): residual over
    uncompensated and the time spent compensating, with the residual check of the rule.
-Run: .venv/bin/python bench/closed_loop.py [--seeds 0 1] [--horizon S]
+Run: .venv/bin/python bench/closed_loop.py [--seeds 0 1] [--horizon S] [--candidates NAME ...]
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import argparse
 import numpy as np
 
 from control_core.chain import ENGAGE_S
+from control_core.predictors.auto import with_candidates
 from control_core.profile import with_changes
 from control_core.signals.breathing import CORPUS
 from control_core.signals.scenarios import builtin_scenario
@@ -26,23 +27,28 @@ from control_core.simulation import SimulationRun, run_metrics, run_simulation, 
 from server.profiles import load_profile
 
 
-def simulate(trace: str, seed: int, **tuning_changes) -> SimulationRun:
+def simulate(
+    trace: str, seed: int, candidates: list[str] | None = None, **tuning_changes
+) -> SimulationRun:
     profile = load_profile()
+    if candidates:
+        profile = with_candidates(profile, candidates)
     tuning = with_changes(profile.tuning, "bench", **tuning_changes)
     trajectory = builtin_scenario(trace, profile.ts_s, seed=seed)
     return run_simulation(trajectory, profile, tuning, profile.simulation, seed=seed)
 
 
-def corpus_table(seeds: list[int], horizon_s: float | None) -> int:
+def corpus_table(seeds: list[int], horizon_s: float | None, candidates: list[str] | None) -> int:
     """Print residual / uncompensated per trace and axis, at MPC horizon ``horizon_s`` (s;
-    None: the profile's); return the number over the goal."""
+    None: the profile's) and with ``auto``'s ``candidates`` (None: the profile's); return
+    the number over the goal."""
     changes = {} if horizon_s is None else {"horizon_s": horizon_s}
     print("| trace | seed | residual / uncompensated per axis | worst | <= 0.4 | fault latched |")
     print("| --- | --- | --- | --- | --- | --- |")
     over = 0
     for trace in CORPUS:
         for seed in seeds:
-            run = simulate(trace, seed, predictor="auto", **changes)
+            run = simulate(trace, seed, candidates, predictor="auto", **changes)
             metrics = run_metrics(run)
             ratios = {a: m["rmse_mm"] / m["uncompensated_rmse_mm"] for a, m in metrics.items()}
             worst = max(ratios.values())
@@ -139,8 +145,11 @@ def main() -> None:
     parser.add_argument(
         "--horizon", type=float, help="MPC horizon of the corpus runs (s; default: profile)"
     )
+    parser.add_argument(
+        "--candidates", nargs="+", help="auto's candidates in the corpus runs (default: profile)"
+    )
     args = parser.parse_args()
-    over = corpus_table(args.seeds, args.horizon)
+    over = corpus_table(args.seeds, args.horizon, args.candidates)
     print(f"\ntraces over the goal: {over}")
     paper_sinusoid()
     latency()

@@ -3,7 +3,7 @@
 Relative RMSE (Ernst 2013: prediction error / error of the signal delayed by the latency) at
 0.44 s and 50 Hz, tracker noise from the profile, 20 s warm-up; the best predictor per trace
 and the goal (<= 0.2 on every trace); cost per sample per axis (median µs, goal < 200).
-Run: .venv/bin/python bench/predictors.py [--latency S] [--seed N]
+Run: .venv/bin/python bench/predictors.py [--latency S] [--seed N] [--candidates NAME ...]
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import time
 
 from control_core.prediction_eval import evaluate
 from control_core.predictors import PREDICTORS
+from control_core.predictors.auto import with_candidates
 from control_core.signals.breathing import CORPUS
 from control_core.signals.scenarios import builtin_scenario
 from server.profiles import load_profile
@@ -24,8 +25,12 @@ def main() -> None:
     parser.add_argument("--latency", type=float, default=0.44)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--warmup", type=float, default=20.0)
+    parser.add_argument("--candidates", nargs="+", help="auto's candidates (default: profile)")
     args = parser.parse_args()
     profile = load_profile()
+    if args.candidates:
+        profile = with_candidates(profile, args.candidates)
+        print(f"auto's candidates: {', '.join(args.candidates)}")
     names = [p for p in PREDICTORS if p != "none"]
     noise = profile.simulation.tracker_noise_mm
     print(f"Relative RMSE at {args.latency} s (worst moving axis), seed {args.seed}\n")

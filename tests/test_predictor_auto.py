@@ -349,6 +349,15 @@ def test_candidates_from_a_toml_list():
     assert list(auto.errors) == ["ridge", "harmonic"]
 
 
+def test_with_candidates_keeps_the_other_auto_parameters():
+    tuned = auto_module.with_candidates(_with({"switch_margin": 0.3}), ("cv-kalman", "ridge"))
+    auto = make_predictor("auto", tuned)
+    assert list(auto.errors) == ["cv-kalman", "ridge"]
+    assert auto.params.switch_margin == 0.3
+    with pytest.raises(ProfileError, match="predictors.auto: candidates"):
+        make_predictor("auto", auto_module.with_candidates(PROFILE, ["ridge", "kalman"]))
+
+
 @pytest.mark.parametrize("names", [["ridge", "crystal-ball"], ["auto"]])
 def test_bad_candidates_are_profile_errors(names):
     with pytest.raises(ProfileError, match="predictors.auto: candidates"):

@@ -11,7 +11,7 @@ jump. Units: mm, s; leads in samples.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -270,6 +270,13 @@ def score_lead(params: AutoParams, profile: Profile) -> int:
         latency = latency if isinstance(latency, int | float) else AUTO_LATENCY_SCORE_LEAD_S
         seconds = latency + profile.tuning.horizon_s
     return max(1, profile.samples(seconds))
+
+
+def with_candidates(profile: Profile, names: Sequence[str]) -> Profile:
+    """The profile with ``predictors.auto.candidates`` set to ``names`` (checked when the
+    predictor is built), its other ``auto`` parameters kept."""
+    auto = {**profile.predictors.get("auto", {}), "candidates": list(names)}
+    return profile.model_copy(update={"predictors": {**profile.predictors, "auto": auto}})
 
 
 def build(profile: Profile) -> AutoPredictor:
