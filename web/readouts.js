@@ -11,7 +11,7 @@ const $ = (id) => document.getElementById(id);
 
 /** What the reliability rule says of an axis it holds, most serious first ("still" axes
  * have nothing to compensate and are not named). */
-const HOLD_TEXT = {
+export const HOLD_TEXT = {
   residual: "residual worse than standing still",
   prediction: "prediction worse than standing still",
   learning: "learning the breathing",

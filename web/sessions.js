@@ -7,29 +7,26 @@ import { download } from "./download.js";
 import { h, setText } from "./dom.js";
 import { DASH, fixed, localTime } from "./format.js";
 import { every } from "./poller.js";
+import { HOLD_TEXT } from "./readouts.js";
 
 const PERIOD_MS = 3000;
 
 const $ = (id) => document.getElementById(id);
 
-/** Hold reasons of the reliability rule, as the session stats name them, in words. */
-const HOLD_WORDS = {
-  learning: "learning",
-  prediction: "prediction worse than standing still",
-  residual: "residual worse than standing still",
-  still: "nothing to compensate",
-};
+/** Every hold reason of the session stats, in words. */
+const HOLD_WORDS = { ...HOLD_TEXT, still: "nothing to compensate" };
 
-/** Percent of the session an axis was held while it moved (learning, prediction or
- * residual; "still" axes have nothing to compensate), with every reason in the title. */
+/** Percent of the session an axis was held while it moved (the reasons of HOLD_TEXT:
+ * learning, prediction or residual; "still" has nothing to compensate), with every reason
+ * in the title. */
 function heldCell(heldFraction) {
-  if (!heldFraction) return h("td", { className: "num held" }, DASH);
-  const moving = ["learning", "prediction", "residual"].reduce((sum, r) => sum + (heldFraction[r] ?? 0), 0);
+  if (!heldFraction) return h("td", { className: "num" }, DASH);
+  const moving = Object.keys(HOLD_TEXT).reduce((sum, r) => sum + (heldFraction[r] ?? 0), 0);
   const reasons = Object.entries(heldFraction)
     .filter(([, fraction]) => fraction > 0)
     .map(([reason, fraction]) => `${HOLD_WORDS[reason] ?? reason} ${fixed(100 * fraction, 1)} %`);
   const title = reasons.length ? `held: ${reasons.join(", ")}` : "never held";
-  return h("td", { className: "num held", title }, fixed(100 * moving, 1));
+  return h("td", { className: "num", title }, fixed(100 * moving, 1));
 }
 
 function row(session) {
