@@ -18,6 +18,7 @@ import json
 import re
 import signal
 import statistics
+import time
 import urllib.parse
 
 import pytest
@@ -557,12 +558,29 @@ def test_physicist_changes_q_applied_audited_and_shown(page, dashboard):
     log_in(page, dashboard, "physicist")
     wait_tuning_loaded(page)
     field(page, "axes.long.q").fill(f"{new:g}")
-    with (
-        page.expect_request(is_audit_get, timeout=5_000),  # the list refreshes after an apply
-        page.expect_request(is_tuning_put) as sent,
-    ):
+    events = []  # ("audit" | "put", monotonic s), in the order Playwright delivers them
+
+    def on_request(request) -> None:
+        if is_audit_get(request):
+            events.append(("audit", time.monotonic()))
+
+    def on_response(response) -> None:
+        if is_tuning_put(response.request):
+            events.append(("put", time.monotonic()))
+
+    page.on("request", on_request)
+    page.on("response", on_response)
+    # the apply answers once the new chain has warmed up on 10 s of inputs: seconds, under load
+    with page.expect_response(lambda r: is_tuning_put(r.request)) as sent:
         page.click("#tuning-apply")
-    assert sent.value.post_data_json == {"axes": {"long": {"q": new}}}, "only the changed field"
+    assert sent.value.request.post_data_json == {"axes": {"long": {"q": new}}}, "only the field"
+
+    def audit_refreshed_after_the_answer() -> bool:
+        answered = next(t for what, t in events if what == "put")
+        return any(what == "audit" and 0 <= t - answered < 5.0 for what, t in events)
+
+    # then the audit list refreshes at once, not at its next 10 s poll
+    wait_until(page, audit_refreshed_after_the_answer, timeout_s=5.0, what="the audit refresh")
     expect(page.locator("#tuning-message")).to_contain_text("applied")
 
     expected = copy.deepcopy(before)
