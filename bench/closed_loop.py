@@ -19,7 +19,7 @@ import argparse
 import numpy as np
 
 from control_core.chain import ENGAGE_S
-from control_core.predictors.auto import with_candidates
+from control_core.predictors.auto import with_auto_params
 from control_core.profile import with_changes
 from control_core.signals.breathing import CORPUS
 from control_core.signals.scenarios import builtin_scenario
@@ -32,7 +32,7 @@ def simulate(
 ) -> SimulationRun:
     profile = load_profile()
     if candidates:
-        profile = with_candidates(profile, candidates)
+        profile = with_auto_params(profile, candidates=candidates)
     tuning = with_changes(profile.tuning, "bench", **tuning_changes)
     trajectory = builtin_scenario(trace, profile.ts_s, seed=seed)
     return run_simulation(trajectory, profile, tuning, profile.simulation, seed=seed)

@@ -14,7 +14,7 @@ import time
 
 from control_core.prediction_eval import evaluate
 from control_core.predictors import PREDICTORS
-from control_core.predictors.auto import with_candidates
+from control_core.predictors.auto import with_auto_params
 from control_core.signals.breathing import CORPUS
 from control_core.signals.scenarios import builtin_scenario
 from server.profiles import load_profile
@@ -29,7 +29,7 @@ def main() -> None:
     args = parser.parse_args()
     profile = load_profile()
     if args.candidates:
-        profile = with_candidates(profile, args.candidates)
+        profile = with_auto_params(profile, candidates=args.candidates)
         print(f"auto's candidates: {', '.join(args.candidates)}")
     names = [p for p in PREDICTORS if p != "none"]
     noise = profile.simulation.tracker_noise_mm

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from control_core.predictors import make_predictor
-from control_core.predictors.auto import MAX_SCORE_LEAD_S
+from control_core.predictors.auto import MAX_SCORE_LEAD_S, with_auto_params
 from control_core.profile import AXES, Profile
 from control_core.signals.trajectory import Trajectory
 
@@ -84,12 +84,9 @@ def forecasts(
 def auto_scored_at(profile: Profile, lead_s: float) -> Profile:
     """The profile with ``auto`` scoring its candidates ``lead_s`` ahead (s), unless the
     profile sets ``predictors.auto.score_lead_s`` itself."""
-    auto = dict(profile.predictors.get("auto", {}))
-    if auto.get("score_lead_s", 0) != 0:
+    if profile.predictors.get("auto", {}).get("score_lead_s", 0) != 0:
         return profile
-    lead_s = min(lead_s, MAX_SCORE_LEAD_S)
-    predictors = {**profile.predictors, "auto": {**auto, "score_lead_s": lead_s}}
-    return profile.model_copy(update={"predictors": predictors})
+    return with_auto_params(profile, score_lead_s=min(lead_s, MAX_SCORE_LEAD_S))
 
 
 def score_axis(

@@ -695,7 +695,7 @@ def test_session_start_stop_and_downloads(page, dashboard, tmp_path):
         if rmse is not None:
             shown = cells.nth(4 + i).inner_text()
             assert number_in(shown) == pytest.approx(rmse, abs=0.011), (axis, shown, rmse)
-    for i, axis in enumerate(AXES):  # held while moving; "still" only in the title
+        # held while moving; "still" only in the title
         held = info["stats"]["axes"][axis]["held_fraction"]
         cell = cells.nth(7 + i)
         moving = 100 * (held["learning"] + held["prediction"] + held["residual"])

@@ -349,13 +349,16 @@ def test_candidates_from_a_toml_list():
     assert list(auto.errors) == ["ridge", "harmonic"]
 
 
-def test_with_candidates_keeps_the_other_auto_parameters():
-    tuned = auto_module.with_candidates(_with({"switch_margin": 0.3}), ("cv-kalman", "ridge"))
+def test_with_auto_params_keeps_the_other_auto_parameters():
+    tuned = auto_module.with_auto_params(
+        _with({"switch_margin": 0.3}), candidates=["cv-kalman", "ridge"]
+    )
     auto = make_predictor("auto", tuned)
     assert list(auto.errors) == ["cv-kalman", "ridge"]
     assert auto.params.switch_margin == 0.3
+    bad = auto_module.with_auto_params(PROFILE, candidates=["ridge", "kalman"])
     with pytest.raises(ProfileError, match="predictors.auto: candidates"):
-        make_predictor("auto", auto_module.with_candidates(PROFILE, ["ridge", "kalman"]))
+        make_predictor("auto", bad)
 
 
 @pytest.mark.parametrize("names", [["ridge", "crystal-ball"], ["auto"]])

@@ -11,7 +11,7 @@ jump. Units: mm, s; leads in samples.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -272,10 +272,11 @@ def score_lead(params: AutoParams, profile: Profile) -> int:
     return max(1, profile.samples(seconds))
 
 
-def with_candidates(profile: Profile, names: Sequence[str]) -> Profile:
-    """The profile with ``predictors.auto.candidates`` set to ``names`` (checked when the
-    predictor is built), its other ``auto`` parameters kept."""
-    auto = {**profile.predictors.get("auto", {}), "candidates": list(names)}
+def with_auto_params(profile: Profile, **params: object) -> Profile:
+    """The profile with ``params`` set in its ``[predictors.auto]`` table (checked when the
+    predictor is built), its other ``auto`` parameters kept; e.g.
+    ``with_auto_params(profile, candidates=["cv-kalman", "ridge"])``."""
+    auto = {**profile.predictors.get("auto", {}), **params}
     return profile.model_copy(update={"predictors": {**profile.predictors, "auto": auto}})
 
 
