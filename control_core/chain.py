@@ -237,7 +237,6 @@ class AxisChain:
         self._leads = np.arange(
             self._latency_samples + 1, self._latency_samples + self._horizon + 1
         )
-        self._lead_now = np.array([self._tracker_delay])
 
     @property
     def latency_estimate(self) -> LatencyEstimate:
@@ -290,7 +289,7 @@ class AxisChain:
         position, velocity = self._observer.update(measured_mm, float(pending[0]))
         self._near_home = self._near_home + 1 if abs(position) <= HOMED_MM else 0
         reference = -self._predictor.forecast(self._leads)
-        predicted_now = float(self._predictor.forecast(self._lead_now)[0])
+        predicted_now = self._predictor.forecast_at(self._tracker_delay)
 
         prediction_ok = self._reliability.step(
             self._predictor.error_mm, self._predictor.motion_mm, residual, self._compensated

@@ -21,7 +21,7 @@ from test_predictor_harmonic import (
 )
 
 import control_core.predictors.auto as auto_module
-from control_core.predictors import make_predictor
+from control_core.predictors import Predictor, make_predictor
 from control_core.predictors.auto import (
     AUTO_LATENCY_SCORE_LEAD_S,
     AutoParams,
@@ -45,7 +45,7 @@ OPTIONAL = tuple(n for n in ("ridge", "nlms", "wlms") if _importable(n))
 """Candidates written by others, used when they exist."""
 
 
-class Scripted:
+class Scripted(Predictor):
     """Forecasts the known truth plus an error of size ``before_mm`` (mm) for forecasts
     made before ``change_tick`` and ``after_mm`` from then on.
 

@@ -7,13 +7,14 @@ import math
 import numpy as np
 import pytest
 
+from control_core.predictors.base import Predictor
 from control_core.predictors.hold import HoldPredictor
 from control_core.predictors.scoring import ScoredPredictor
 
 TS = 0.02
 
 
-class DeadReckoningRamp:
+class DeadReckoningRamp(Predictor):
     """Forecasts the ramp's value at the latest tick for every lead, even during gaps.
 
     It knows the slope and counts ticks since the last valid sample, so its error at lead
@@ -42,7 +43,7 @@ class DeadReckoningRamp:
         return self._ready
 
 
-class Biased:
+class Biased(Predictor):
     """Forecasts ``truth + bias`` from a known trace; ``bias`` can be changed between ticks."""
 
     def __init__(self, truth: np.ndarray) -> None:

@@ -1,4 +1,4 @@
-"""Target-motion predictors: CV Kalman (filterpy) and hold, and the registry."""
+"""Target-motion predictors: CV Kalman (checked against filterpy) and hold, and the registry."""
 
 from __future__ import annotations
 
@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
 
 from control_core.predictors import PREDICTORS, Predictor, make_predictor
 from control_core.predictors.cv_kalman import INITIAL_VELOCITY_STD_MM_S, CvKalmanPredictor
 from control_core.predictors.hold import HoldPredictor
 from control_core.profile import CvKalman, Profile, parse_profile
+from control_core.signals.scenarios import builtin_scenario
 
 TS = 0.02
 PARAMS = CvKalman(accel_noise_mm_s2=30.0, measurement_noise_mm=0.1)
@@ -29,47 +31,41 @@ def _ramp(n: int, z0: float, v: float) -> np.ndarray:
     return z0 + v * TS * np.arange(n)
 
 
-# --- pure-function reference: the same KF equations, written independently of filterpy ---
+# --- reference: filterpy's general Kalman filter, set up as the class docstring says ---
 
 
-def _kf_predict(x, p, f, q):
-    return f @ x, f @ p @ f.T + q
+def _filterpy_cv(z0: float) -> KalmanFilter:
+    kf = KalmanFilter(dim_x=2, dim_z=1)
+    kf.F = np.array([[1.0, TS], [0.0, 1.0]])
+    kf.H = np.array([[1.0, 0.0]])
+    kf.Q = Q_discrete_white_noise(2, TS, PARAMS.accel_noise_mm_s2**2)
+    kf.R = np.array([[PARAMS.measurement_noise_mm**2]])
+    kf.x = np.array([[z0], [0.0]])
+    kf.P = np.diag([PARAMS.measurement_noise_mm**2, INITIAL_VELOCITY_STD_MM_S**2])
+    return kf
 
 
-def _kf_update(x, p, z, h, r):
-    s = h @ p @ h.T + r
-    k = p @ h.T / s
-    innovation = z - (h @ x)[0]
-    x = x + k[:, 0] * innovation
-    p = (np.eye(2) - k @ h) @ p
-    return x, p, innovation, abs(innovation) / math.sqrt(s[0, 0])
-
-
-def test_agrees_with_pure_function_kf():
+def test_agrees_with_filterpy():
     rng = np.random.default_rng(1)
     n = 600
     z = 10.0 * np.sin(2 * np.pi * TS * np.arange(n) / 4.0) + rng.normal(0, 0.1, n)
     gaps = (np.arange(n) % 97) > 85
-    f = np.array([[1.0, TS], [0.0, 1.0]])
-    q = Q_discrete_white_noise(2, TS, PARAMS.accel_noise_mm_s2**2)
-    h = np.array([[1.0, 0.0]])
-    r = np.array([[PARAMS.measurement_noise_mm**2]])
     pred = CvKalmanPredictor(PARAMS, TS)
-    x = np.array([z[0], 0.0])
-    p = np.diag([r[0, 0], INITIAL_VELOCITY_STD_MM_S**2])
+    kf = _filterpy_cv(z[0])
     pred.update(float(z[0]))
     for k in range(1, n):
-        x, p = _kf_predict(x, p, f, q)
+        kf.predict()
         if gaps[k]:
             pred.update(None)
             assert math.isnan(pred.innovation_mm) and math.isnan(pred.mahalanobis)
         else:
-            x, p, innovation, d = _kf_update(x, p, z[k], h, r)
+            kf.update(z[k])
             pred.update(float(z[k]))
-            assert pred.innovation_mm == pytest.approx(innovation, abs=1e-9)
-            assert pred.mahalanobis == pytest.approx(d, abs=1e-9)
+            assert pred.innovation_mm == pytest.approx(kf.y[0, 0], abs=1e-9)
+            assert pred.mahalanobis == pytest.approx(abs(kf.y[0, 0]) / math.sqrt(kf.S[0, 0]))
+        x = kf.x[:, 0]
         np.testing.assert_allclose([pred.position_mm, pred.velocity_mm_s], x, atol=1e-9)
-        np.testing.assert_allclose(pred.covariance, p, atol=1e-9)
+        np.testing.assert_allclose(pred.covariance, kf.P, atol=1e-9)
         np.testing.assert_allclose(pred.forecast(LEADS), x[0] + LEADS * TS * x[1], atol=1e-9)
 
 
@@ -200,6 +196,29 @@ def test_make_predictor_builds_every_known_name(name):
     assert isinstance(pred, Predictor)
     pred.update(1.0)
     assert pred.ready
+
+
+@pytest.mark.parametrize("name", PREDICTORS)
+def test_forecast_at_one_lead_is_the_array_forecast(name):
+    """On breathing with marker loss: before the first sample, through short and long gaps,
+    while ridge or harmonic still hold, during auto's crossfades and past ``max_lead``."""
+    profile = _profile()
+    trajectory = builtin_scenario("breath-marker-loss", profile.ts_s, seed=2)
+    samples = trajectory.target_mm[:2500, 1]
+    seen = trajectory.valid[:2500].copy()
+    seen[1500:1700] = False  # 4 s: longer than the linear predictors' max_gap_s, they hold
+    pred = make_predictor(name, profile)
+    leads = [0, 1, 22, 60, 100]
+    assert pred.forecast_at(22) == 0.0
+    crossfading = 0
+    for z, visible in zip(samples, seen, strict=True):
+        pred.update(float(z) if visible else None)
+        expected = pred.forecast(np.array(leads))
+        got = [pred.forecast_at(lead) for lead in leads]
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+        crossfading += getattr(pred, "crossfade_weight", 1.0) < 1.0
+    if name == "auto":
+        assert crossfading > 0  # the crossfade was checked too
 
 
 def test_make_predictor_uses_profile_values():

@@ -213,6 +213,14 @@ class AutoPredictor:
         old = self._scored[self._old].forecast(leads)
         return old + self.crossfade_weight * (new - old)
 
+    def forecast_at(self, lead: int) -> float:
+        """:meth:`forecast` at one lead (samples, >= 0)."""
+        new = self._scored[self._active].forecast_at(lead)
+        if self._old is None:
+            return new
+        old = self._scored[self._old].forecast_at(lead)
+        return old + self.crossfade_weight * (new - old)
+
     @property
     def ready(self) -> bool:
         """True once the active candidate has taken a valid sample."""

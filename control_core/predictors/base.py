@@ -43,6 +43,12 @@ class Predictor(Protocol):
         """
         ...
 
+    def forecast_at(self, lead: int) -> float:
+        """Predicted target (mm) ``lead >= 0`` samples after the latest tick: the same as
+        ``forecast(np.array([lead]))[0]``, without an array's cost (the running scores of
+        ``auto`` ask every candidate for one lead each tick)."""
+        return float(self.forecast(np.array([lead]))[0])
+
     @property
     def ready(self) -> bool:
         """True once at least one valid sample has been taken since construction or reset."""

@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
 
 from control_core.predictors.base import valid_sample
 from control_core.profile import CvKalman, Profile
@@ -25,11 +24,14 @@ class CvKalmanPredictor:
     State ``x = [position (mm), velocity (mm/s)]``, ``F = [[1, ts], [0, 1]]``,
     ``H = [[1, 0]]``, ``Q`` the discrete white-noise acceleration model
     (``filterpy.common.Q_discrete_white_noise(2, ts, accel_noise_mm_s2**2)``),
-    ``R = measurement_noise_mm**2``. Built on :class:`filterpy.kalman.KalmanFilter`.
+    ``R = measurement_noise_mm**2``.
 
     The filter starts at the first valid sample with ``x = [z, 0]`` and
     ``P = diag(R, INITIAL_VELOCITY_STD_MM_S**2)``. Each later tick runs predict, then
-    update when a sample is present (a non-finite sample counts as none).
+    update when a sample is present (a non-finite sample counts as none). The equations
+    are written out in floats: :class:`filterpy.kalman.KalmanFilter`, general in its
+    dimensions, costs ten times as much per tick for these two states (the tests check
+    this filter against it).
 
     Parameters
     ----------
@@ -50,20 +52,17 @@ class CvKalmanPredictor:
             raise ValueError(f"ts_s must be > 0, got {ts_s}")
         self.params = params
         self.ts_s = float(ts_s)
-        kf = KalmanFilter(dim_x=2, dim_z=1)
-        kf.F = np.array([[1.0, self.ts_s], [0.0, 1.0]])
-        kf.H = np.array([[1.0, 0.0]])
-        kf.Q = Q_discrete_white_noise(2, dt=self.ts_s, var=params.accel_noise_mm_s2**2)
-        kf.R = np.array([[params.measurement_noise_mm**2]])
-        kf.inv = np.reciprocal  # S is 1x1: its inverse is 1/S, a third of update's cost
-        self._kf = kf
+        q = Q_discrete_white_noise(2, dt=self.ts_s, var=params.accel_noise_mm_s2**2)
+        self._q = (float(q[0, 0]), float(q[0, 1]), float(q[1, 1]))
+        self._r = params.measurement_noise_mm**2
         self.reset()
 
     def reset(self) -> None:
         """Forget every sample; the next valid sample re-initialises the filter."""
         self._ready = False
-        self._kf.x = np.zeros((2, 1))
-        self._kf.P = np.diag([self.params.measurement_noise_mm**2, INITIAL_VELOCITY_STD_MM_S**2])
+        self._position = self._velocity = 0.0
+        # P = [[p_pp, p_pv], [p_pv, p_vv]] (mm^2, mm^2/s, mm^2/s^2)
+        self._p_pp, self._p_pv, self._p_vv = self._r, 0.0, INITIAL_VELOCITY_STD_MM_S**2
         self._innovation_mm = math.nan
         self._mahalanobis = math.nan
 
@@ -77,17 +76,37 @@ class CvKalmanPredictor:
         self._mahalanobis = math.nan
         if not valid_sample(z_mm):
             if self._ready:
-                self._kf.predict()
+                self._predict()
             return
         if not self._ready:
-            self._kf.x = np.array([[float(z_mm)], [0.0]])
+            self._position = float(z_mm)
             self._ready = True
             return
-        self._kf.predict()
-        self._kf.update(float(z_mm))
-        innovation = float(self._kf.y[0, 0])
+        self._predict()
+        self._correct(float(z_mm))
+
+    def _predict(self) -> None:
+        """``x <- F x``, ``P <- F P F' + Q``."""
+        ts = self.ts_s
+        q_pp, q_pv, q_vv = self._q
+        self._position += ts * self._velocity
+        p_pv_new = self._p_pv + ts * self._p_vv
+        self._p_pp += ts * (self._p_pv + p_pv_new) + q_pp
+        self._p_pv = p_pv_new + q_pv
+        self._p_vv += q_vv
+
+    def _correct(self, z: float) -> None:
+        """Kalman update with ``z = position + noise``: ``P <- (I - K H) P``."""
+        s = self._p_pp + self._r
+        gain_p, gain_v = self._p_pp / s, self._p_pv / s
+        innovation = z - self._position
+        self._position += gain_p * innovation
+        self._velocity += gain_v * innovation
+        self._p_vv -= gain_v * self._p_pv
+        self._p_pv -= gain_p * self._p_pv
+        self._p_pp -= gain_p * self._p_pp
         self._innovation_mm = innovation
-        self._mahalanobis = abs(innovation) / math.sqrt(float(self._kf.S[0, 0]))
+        self._mahalanobis = abs(innovation) / math.sqrt(s)
 
     def forecast(self, leads: np.ndarray) -> np.ndarray:
         """Exact CV forecast ``x0 + leads * ts * x1`` (mm); zeros before the first sample.
@@ -100,8 +119,11 @@ class CvKalmanPredictor:
         leads = np.asarray(leads, dtype=float)
         if not self._ready:
             return np.zeros_like(leads)
-        x = self._kf.x
-        return x[0, 0] + (self.ts_s * x[1, 0]) * leads
+        return self._position + (self.ts_s * self._velocity) * leads
+
+    def forecast_at(self, lead: int) -> float:
+        """:meth:`forecast` at one lead (samples, >= 0), in floats."""
+        return self._position + (self.ts_s * self._velocity) * lead if self._ready else 0.0
 
     @property
     def ready(self) -> bool:
@@ -111,17 +133,17 @@ class CvKalmanPredictor:
     @property
     def position_mm(self) -> float:
         """Filtered target position at the latest tick (mm); 0 before the first sample."""
-        return float(self._kf.x[0, 0])
+        return self._position
 
     @property
     def velocity_mm_s(self) -> float:
         """Estimated target velocity at the latest tick (mm/s); 0 before the first sample."""
-        return float(self._kf.x[1, 0])
+        return self._velocity
 
     @property
     def covariance(self) -> np.ndarray:
-        """A copy of the state error covariance P at the latest tick (mm^2, mm^2/s, mm^2/s^2)."""
-        return self._kf.P.copy()
+        """The state error covariance P at the latest tick (mm^2, mm^2/s, mm^2/s^2)."""
+        return np.array([[self._p_pp, self._p_pv], [self._p_pv, self._p_vv]])
 
     @property
     def innovation_mm(self) -> float:

@@ -166,16 +166,17 @@ def process_noise(params: HarmonicParams, ts_s: float) -> np.ndarray:
 @lru_cache(maxsize=8)
 def _jacobian_layout(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Harmonic orders ``1..K``, the flat indices, in an ``n x n`` matrix, of the Jacobian
-    entries that :func:`ekf_predict` fills (the rotation blocks, the frequency column, then
-    the frequency's own entry) and the identity those entries are written into (read-only:
-    copy it)."""
-    ic = np.arange(2, n, 2)
-    io = np.full_like(ic, OMEGA)
-    rows = np.concatenate((ic, ic, ic + 1, ic + 1, ic, ic + 1, [OMEGA]))
-    cols = np.concatenate((ic, ic + 1, ic, ic + 1, io, io, [OMEGA]))
+    entries that :func:`ekf_predict` fills (per harmonic its rotation block and frequency
+    column, then the frequency's own entry) and the identity those entries are written into
+    (read-only: copy it)."""
+    flat = []
+    for c in range(2, n, 2):
+        s = c + 1
+        flat += [c * n + c, c * n + s, s * n + c, s * n + s, c * n + OMEGA, s * n + OMEGA]
+    flat.append(OMEGA * n + OMEGA)
     identity = np.eye(n)
     identity.flags.writeable = False
-    return np.arange(1, len(ic) + 1), rows * n + cols, identity
+    return np.arange(1, (n - 2) // 2 + 1), np.array(flat), identity
 
 
 def ekf_predict(
@@ -193,24 +194,32 @@ def ekf_predict(
     ``omega <- omega_mean + rho (omega - omega_mean)``. ``P <- J P J' + Q`` (kept
     symmetric) with ``J`` the Jacobian, whose frequency column is
     ``d[c', s']/d omega = i * ts * [-s', c']`` and ``d omega'/d omega = rho``.
+
+    The few harmonics are rotated in plain floats: numpy's per-call cost would be most of
+    the time on vectors this short.
     """
-    orders, flat, identity = _jacobian_layout(len(x))
-    angle = (x[OMEGA] * ts_s) * orders
-    cos, sin = np.cos(angle), np.sin(angle)
-    c, s = x[2::2], x[3::2]
-    c_new, s_new = cos * c - sin * s, sin * c + cos * s
-    x_new = x.copy()
-    x_new[OMEGA] = omega_mean + rho * (x[OMEGA] - omega_mean)
-    x_new[2::2] = c_new
-    x_new[3::2] = s_new
+    _, flat, identity = _jacobian_layout(len(x))
+    state = x.tolist()
+    omega = state[OMEGA]
+    state[OMEGA] = omega_mean + rho * (omega - omega_mean)
+    entries = []
+    for c in range(2, len(state), 2):
+        order = c // 2
+        angle = order * omega * ts_s
+        cos, sin = math.cos(angle), math.sin(angle)
+        c_new = cos * state[c] - sin * state[c + 1]
+        s_new = sin * state[c] + cos * state[c + 1]
+        state[c], state[c + 1] = c_new, s_new
+        w = order * ts_s
+        entries += [cos, -sin, sin, cos, -w * s_new, w * c_new]
+    entries.append(rho)
     jac = identity.copy()
-    w = ts_s * orders
-    jac.flat[flat] = np.concatenate((cos, -sin, sin, cos, -w * s_new, w * c_new, [rho]))
+    jac.flat[flat] = entries
     p_new = jac @ p @ jac.T
     p_new += p_new.T
     p_new *= 0.5
     p_new += q
-    return x_new, p_new
+    return np.array(state), p_new
 
 
 def kf_update(
@@ -231,7 +240,7 @@ def kf_update(
     s = float(h @ ph) + r
     innovation = z - float(h @ x)
     g = ph / math.sqrt(s)
-    return x + ph * (innovation / s), p - np.outer(g, g), innovation, s
+    return x + ph * (innovation / s), p - g[:, None] * g, innovation, s
 
 
 def harmonic_forecast(x: np.ndarray, ts_s: float, leads: np.ndarray) -> np.ndarray:
@@ -484,6 +493,18 @@ class HarmonicPredictor:
         if self._blend < 1.0:
             out = self._last_mm + self._blend * (out - self._last_mm)
         return out
+
+    def forecast_at(self, lead: int) -> float:
+        """:meth:`forecast` at one lead (samples, >= 0), in floats."""
+        if self._blend == 0.0:
+            return self._last_mm
+        state = self._x.tolist()
+        step = (state[OMEGA] * self.ts_s) * lead
+        out = state[0]
+        for c in range(2, len(state), 2):
+            angle = (c // 2) * step
+            out += state[c] * math.cos(angle) - state[c + 1] * math.sin(angle)
+        return out if self._blend == 1.0 else self._last_mm + self._blend * (out - self._last_mm)
 
     @property
     def ready(self) -> bool:

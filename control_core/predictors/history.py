@@ -279,6 +279,15 @@ class LinearLeadPredictor:
         rows = np.minimum(leads, self.params.max_lead)  # leads >= 0: np.clip costs 6x more
         return latest + self._weights[rows] @ self._phi
 
+    def forecast_at(self, lead: int) -> float:
+        """:meth:`forecast` at one lead (samples, >= 0), without the array's cost."""
+        if not self._ready:
+            return 0.0
+        latest = self._history.latest
+        if self._holding:
+            return latest
+        return latest + float(self._weights[min(lead, self.params.max_lead)] @ self._phi)
+
     @property
     def ready(self) -> bool:
         """True once a valid sample has been taken since construction or reset."""

@@ -29,6 +29,10 @@ class HoldPredictor:
         """The held sample (mm) for every lead; zeros before the first sample."""
         return np.full(np.shape(leads), self._last_mm)
 
+    def forecast_at(self, lead: int) -> float:
+        """The held sample (mm); 0 before the first sample."""
+        return self._last_mm
+
     @property
     def ready(self) -> bool:
         """True once a valid sample is held."""

@@ -80,13 +80,18 @@ class RidgePredictor(LinearLeadPredictor):
         super().__init__(binned_lags(params, ts_s), params, ts_s)
         self._forget = math.exp(-ts_s / params.memory_s)
         self._warmup = max(1, round(params.warmup_s / ts_s))
+        # forgetting of the batch's pairs at a fold: forget^(n-1), ..., forget, 1
+        self._fold_weights = self._forget ** np.arange(params.refit_interval - 1, -1, -1)
 
     def _reset_learning(self) -> None:
         d, lead = self._features.shape[0], self.params.max_lead
         # [gram | cross]: forgotten sums of phi phi' (d x d) and phi dx' (d x max_lead),
-        # kept side by side so that one outer product per pair updates both
+        # kept side by side so that one product updates both
         self._moments = np.zeros((d, d + lead))
-        self._pair = np.zeros(d + lead)  # [phi, dx] of the latest pair
+        # [phi, dx] of the pairs not yet in the moments, folded in every refit_interval
+        # pairs: one matrix product instead of an outer product and a scaling per pair
+        self._batch = np.zeros((self.params.refit_interval, d + lead))
+        self._batched = 0
         self._pairs = 0
         self.trained = False
 
@@ -97,14 +102,24 @@ class RidgePredictor(LinearLeadPredictor):
             return
         phi = self._phis.window(1, ago=lead)[0]
         past = self._history.window(lead + 1)
-        d = len(phi)
-        self._pair[:d] = phi
-        np.subtract(past[1:], past[0], out=self._pair[d:])
-        self._moments *= self._forget
-        self._moments += np.outer(phi, self._pair)
+        pair = self._batch[self._batched]
+        pair[: len(phi)] = phi
+        np.subtract(past[1:], past[0], out=pair[len(phi) :])
+        self._batched += 1
         self._pairs += 1
-        if self._pairs >= self._warmup and self._pairs % self.params.refit_interval == 0:
-            self._refit()
+        if self._batched == len(self._batch):
+            self._fold_batch()
+            if self._pairs >= self._warmup:
+                self._refit()
+
+    def _fold_batch(self) -> None:
+        """Forget the moments by one factor per batched pair and add the batch's pairs,
+        each forgotten by the pairs that came after it."""
+        n, d = len(self._batch), self._moments.shape[0]
+        self._moments *= self._forget**n
+        weighted = self._batch[:, :d] * self._fold_weights[:, None]
+        self._moments += weighted.T @ self._batch
+        self._batched = 0
 
     def _refit(self) -> None:
         """Solve the ridge normal equations for every lead at once."""

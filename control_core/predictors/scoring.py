@@ -53,7 +53,6 @@ class ScoredPredictor:
         self.predictor = predictor
         self.score_lead = score_lead
         self._alpha = min(1.0, ts_s / time_constant_s)
-        self._lead = np.array([score_lead])
         self._settle = max(0, round(settle_s / ts_s))
         self.reset_scores()
 
@@ -81,7 +80,7 @@ class ScoredPredictor:
         self.predictor.update(z_mm)
         self._age += self.predictor.ready
         settled = self._age > self._settle
-        ahead = float(self.predictor.forecast(self._lead)[0]) if settled else math.nan
+        ahead = self.predictor.forecast_at(self.score_lead) if settled else math.nan
         self._pending[self._slot] = ahead
         self._slot = (self._slot + 1) % self.score_lead
 
@@ -91,6 +90,10 @@ class ScoredPredictor:
     def forecast(self, leads: np.ndarray) -> np.ndarray:
         """The wrapped predictor's forecast (mm)."""
         return self.predictor.forecast(leads)
+
+    def forecast_at(self, lead: int) -> float:
+        """The wrapped predictor's forecast (mm) at one lead."""
+        return self.predictor.forecast_at(lead)
 
     @property
     def ready(self) -> bool:
