@@ -40,6 +40,9 @@ class AutoParams:
         Names of the candidate predictors (from the registry, not ``"auto"``, no
         repeats), in order of preference: the first is active until another is better.
         Candidates whose module is not installed are left out when built from a profile.
+        The default leaves out nlms and wlms: on the corpus they were never the best
+        predictor, and in the closed loop they cost half of ``auto``'s time for a mean
+        residual ratio 0.005 lower (README, "auto's candidates").
     switch_margin : float, 0 to 0.9
         A challenger must have a running error below ``(1 - switch_margin)`` times the
         active candidate's.
@@ -55,7 +58,7 @@ class AutoParams:
         ``"auto"``) plus ``tuning.horizon_s``.
     """
 
-    candidates: tuple[str, ...] = ("cv-kalman", "ridge", "nlms", "wlms", "harmonic")
+    candidates: tuple[str, ...] = ("cv-kalman", "ridge", "harmonic")
     switch_margin: float = 0.1
     dwell_s: float = 1.0
     crossfade_s: float = 0.5
