@@ -166,6 +166,17 @@ class Rig:
         """Enable (re-arming whatever is latched) until the server compensates."""
         self.serve.compensate(self.token, timeout_s)
 
+    def clear_faults(self, timeout_s: float = 10.0) -> None:
+        """Re-arm, compensation off, until nothing is latched: a stall of this machine while
+        the rig started may latch ``drive_comm_lost`` or ``deadline_miss``, and the tests
+        that call this are about other faults."""
+        start = time.monotonic()
+        while codes := self.fault_codes():
+            if time.monotonic() - start > timeout_s:
+                raise AssertionError(f"still latched after {timeout_s} s of re-arms: {codes}")
+            self.request("POST", "/api/compensation", {"enabled": False, "rearm": True})
+            time.sleep(0.1)
+
     def wait_fault(self, code: str, timeout_s: float = 10.0) -> dict:
         """Wait until ``code`` is latched; returns the status then."""
         start = time.monotonic()

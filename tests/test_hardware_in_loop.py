@@ -185,6 +185,7 @@ def test_solver_forced_to_fail(tmp_path):
     path.write_text(text)
     rig = Rig(tmp_path / "data", PROFILE, profile_arg=str(path))
     try:
+        rig.clear_faults()  # so that the session log's first fault is the solver's
         session_id = rig.start_session("solver")
         time.sleep(1.0)  # rows before the fault, to see the detecting tick
         rig.request("POST", "/api/compensation", {"enabled": True, "rearm": True})
