@@ -207,7 +207,7 @@ class LinearLeadPredictor:
                 self._gap += 1
                 self._push(self._impute(), real=False)
             return
-        if not self._ready or self._holding:
+        if not self._ready or self.holding:
             self._history.fill(float(z_mm))
         elif self._gap:
             self._repair_gap(float(z_mm))
@@ -221,18 +221,13 @@ class LinearLeadPredictor:
         self._phi = self._features @ self._history.window(self._n_window)
         self._phis.push(self._phi)
 
-    @property
-    def _holding(self) -> bool:
-        """Marker lost for longer than ``max_gap_s``: the forecast holds."""
-        return self._gap > self._max_gap
-
     def _impute(self) -> float:
         """The pseudo-sample (mm) for a tick without one: the one-step forecast, clamped to
         the range of the window before the gap widened by :data:`IMPUTE_MARGIN` each side;
         the latest sample when holding.
         """
         latest = self._history.latest
-        if self._holding:
+        if self.holding:
             return latest
         if self._gap == 1:
             window = self._history.window(self._n_window)
@@ -274,7 +269,7 @@ class LinearLeadPredictor:
         if not self._ready:
             return np.zeros(leads.shape)
         latest = self._history.latest
-        if self._holding:
+        if self.holding:
             return np.full(leads.shape, latest)
         rows = np.minimum(leads, self.params.max_lead)  # leads >= 0: np.clip costs 6x more
         return latest + self._weights[rows] @ self._phi
@@ -284,7 +279,7 @@ class LinearLeadPredictor:
         if not self._ready:
             return 0.0
         latest = self._history.latest
-        if self._holding:
+        if self.holding:
             return latest
         return latest + float(self._weights[min(lead, self.params.max_lead)] @ self._phi)
 
@@ -307,3 +302,30 @@ class LinearLeadPredictor:
     def _trainable_leads(self) -> int:
         """How many leads (1, 2, ...) the latest sample completes a real training pair for."""
         return max(0, min(self.params.max_lead, self._history.run - self._n_window))
+
+    @property
+    def pair_complete(self) -> bool:
+        """The latest sample completes a real training pair for every lead up to
+        ``max_lead``: :meth:`regressor` ``(max_lead)`` and :meth:`motion_since` are one."""
+        return self._trainable_leads() >= self.params.max_lead
+
+    def regressor(self, ago: int = 0) -> np.ndarray:
+        """The regressor ``phi`` (view, shape (d,)) of the tick ``ago`` ticks before the
+        latest (0 .. ``max_lead``)."""
+        return self._phis.window(1, ago=ago)[0]
+
+    def motion_since(self, ago: int) -> np.ndarray:
+        """The history's last ``ago`` values minus the value ``ago`` ticks before the latest
+        (mm, oldest first): the targets of the training pair at ``regressor(ago)``."""
+        past = self._history.window(ago + 1)
+        return past[1:] - past[0]
+
+    @property
+    def latest(self) -> float:
+        """The history's latest value (mm): the latest sample, or the imputed one in a gap."""
+        return self._history.latest
+
+    @property
+    def holding(self) -> bool:
+        """Marker lost for longer than ``max_gap_s``: the forecast holds the latest value."""
+        return self._gap > self._max_gap

@@ -65,6 +65,73 @@ class RidgeParams(BinnedParams):
         check_field(self.warmup_s >= 0, "warmup_s", self.warmup_s, ">= 0")
 
 
+class RidgeMoments:
+    """Exponentially forgotten sufficient statistics of a multi-output ridge regression,
+    ``[sum phi phi' | sum phi y']``, and their solve.
+
+    Pairs are batched and folded into the moments ``batch`` at a time (one matrix product
+    instead of an outer product and a scaling per pair); the solve sees the folded ones.
+
+    Parameters
+    ----------
+    d : int >= 1
+        Regressor length.
+    outputs : int >= 1
+        Outputs per pair.
+    forget : float, 0 < forget <= 1
+        Factor per pair by which the older pairs are forgotten.
+    batch : int >= 1
+        Pairs per fold.
+    """
+
+    def __init__(self, d: int, outputs: int, forget: float, batch: int) -> None:
+        self._d = d
+        self._forget = forget
+        # [gram | cross], side by side so that one product updates both
+        self._moments = np.zeros((d, d + outputs))
+        self._batch = np.zeros((batch, d + outputs))
+        # forgetting of the batch's pairs at a fold: forget^(n-1), ..., forget, 1
+        self._fold_weights = forget ** np.arange(batch - 1, -1, -1)
+        self._batched = 0
+        self.pairs = 0
+        """Pairs taken since construction."""
+
+    def add(self, phi: np.ndarray, y: np.ndarray) -> bool:
+        """Take one pair (regressor ``phi``, outputs ``y``); True when it completed a batch,
+        which is now folded in."""
+        pair = self._batch[self._batched]
+        pair[: self._d] = phi
+        pair[self._d :] = y
+        self._batched += 1
+        self.pairs += 1
+        if self._batched < len(self._batch):
+            return False
+        self._moments *= self._forget ** len(self._batch)
+        weighted = self._batch[:, : self._d] * self._fold_weights[:, None]
+        self._moments += weighted.T @ self._batch
+        self._batched = 0
+        return True
+
+    def solve(self, regularisation: float) -> np.ndarray:
+        """Ridge weights, shape (d, outputs), with the ridge ``regularisation`` times the
+        mean diagonal of the Gram matrix (plus :data:`RIDGE_FLOOR`).
+
+        Raises
+        ------
+        numpy.linalg.LinAlgError
+            If the regularised normal equations are singular.
+        """
+        d = self._d
+        gram, cross = self._moments[:, :d], self._moments[:, d:]
+        ridge = regularisation * np.trace(gram) / d + RIDGE_FLOOR
+        # LAPACK's gesv, as np.linalg.solve calls it, without numpy's gufunc overhead
+        # (half the cost at d = 32, 60 leads)
+        _, _, solution, info = lapack.dgesv(gram + ridge * np.eye(d), cross)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"ridge: normal equations singular (dgesv info {info})")
+        return solution
+
+
 class RidgePredictor(LinearLeadPredictor):
     """Online ridge regression predictor for one axis; ``trained`` is False until the first
     fit (until then the forecast holds the latest sample).
@@ -77,63 +144,24 @@ class RidgePredictor(LinearLeadPredictor):
     """
 
     def __init__(self, params: RidgeParams, ts_s: float) -> None:
-        super().__init__(binned_lags(params, ts_s), params, ts_s)
         self._forget = math.exp(-ts_s / params.memory_s)
         self._warmup = max(1, round(params.warmup_s / ts_s))
-        # forgetting of the batch's pairs at a fold: forget^(n-1), ..., forget, 1
-        self._fold_weights = self._forget ** np.arange(params.refit_interval - 1, -1, -1)
+        super().__init__(binned_lags(params, ts_s), params, ts_s)
 
     def _reset_learning(self) -> None:
-        d, lead = self._features.shape[0], self.params.max_lead
-        # [gram | cross]: forgotten sums of phi phi' (d x d) and phi dx' (d x max_lead),
-        # kept side by side so that one product updates both
-        self._moments = np.zeros((d, d + lead))
-        # [phi, dx] of the pairs not yet in the moments, folded in every refit_interval
-        # pairs: one matrix product instead of an outer product and a scaling per pair
-        self._batch = np.zeros((self.params.refit_interval, d + lead))
-        self._batched = 0
-        self._pairs = 0
+        d, p = self._features.shape[0], self.params
+        self._moments = RidgeMoments(d, p.max_lead, self._forget, p.refit_interval)
         self.trained = False
 
     def _learn(self) -> None:
         """Add the pair whose last target just arrived, if real; refit when due."""
-        lead = self.params.max_lead
-        if self._trainable_leads() < lead:
+        if not self.pair_complete:
             return
-        phi = self._phis.window(1, ago=lead)[0]
-        past = self._history.window(lead + 1)
-        pair = self._batch[self._batched]
-        pair[: len(phi)] = phi
-        np.subtract(past[1:], past[0], out=pair[len(phi) :])
-        self._batched += 1
-        self._pairs += 1
-        if self._batched == len(self._batch):
-            self._fold_batch()
-            if self._pairs >= self._warmup:
-                self._refit()
-
-    def _fold_batch(self) -> None:
-        """Forget the moments by one factor per batched pair and add the batch's pairs,
-        each forgotten by the pairs that came after it."""
-        n, d = len(self._batch), self._moments.shape[0]
-        self._moments *= self._forget**n
-        weighted = self._batch[:, :d] * self._fold_weights[:, None]
-        self._moments += weighted.T @ self._batch
-        self._batched = 0
-
-    def _refit(self) -> None:
-        """Solve the ridge normal equations for every lead at once."""
-        d = self._moments.shape[0]
-        gram, cross = self._moments[:, :d], self._moments[:, d:]
-        ridge = self.params.regularisation * np.trace(gram) / d + RIDGE_FLOOR
-        a = gram + ridge * np.eye(d)
-        # LAPACK's gesv, as np.linalg.solve calls it, without numpy's gufunc overhead
-        # (half the cost at d = 32, 60 leads)
-        _, _, solution, info = lapack.dgesv(a, cross)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"ridge: normal equations singular (dgesv info {info})")
-        self._weights[1:] = solution.T
-        self.trained = True
+        lead = self.params.max_lead
+        folded = self._moments.add(self.regressor(lead), self.motion_since(lead))
+        if folded and self._moments.pairs >= self._warmup:
+            self._weights[1:] = self._moments.solve(self.params.regularisation).T
+            self.trained = True
 
 
 def build(profile: Profile) -> RidgePredictor:
