@@ -31,7 +31,7 @@ from control_core.latency import LatencyEstimate, LatencyEstimator, LatencyParam
 from control_core.linear_model import DiscreteAxisModel, from_profile
 from control_core.mpc import MpcController, MpcParams
 from control_core.observer import CouchObserver
-from control_core.predictors import make_predictor
+from control_core.predictors import Predictor, PredictorBank, make_bank, make_predictor
 from control_core.predictors.scoring import ScoredPredictor
 from control_core.profile import AXES, Profile, Tuning
 from control_core.reliability import HoldReason, ReliabilityParams, ReliabilityRule
@@ -63,6 +63,16 @@ HOMED_S = 0.5
 UNSTABLE_HOME_S = 10.0
 """Longest wait (s) for every axis to return after one became unstable, before the chain
 latches anyway."""
+
+
+def _tuned(profile: Profile, tuning: Tuning) -> Profile:
+    """The profile with ``tuning`` in it: the predictors read the latency."""
+    return profile.model_copy(update={"tuning": tuning})
+
+
+def tuned_bank(profile: Profile, tuning: Tuning, n_axes: int) -> PredictorBank:
+    """``tuning.predictor`` built for the ``n_axes`` axes of one chain."""
+    return make_bank(tuning.predictor, _tuned(profile, tuning), n_axes)
 
 
 class ChainConfigError(ValueError):
@@ -173,11 +183,16 @@ class AxisChain:
     tuning : Tuning
         Frozen; a tuning change builds a new chain.
     axis : {"lat", "long", "vert"}
+    predictor : Predictor, optional
+        This axis' predictor from the chain's bank (:func:`tuned_bank`); by default
+        ``tuning.predictor`` built for this axis alone.
     """
 
     _TORQUE_TOLERANCE = 1e-3  # relative excess over t_max counted as a violation
 
-    def __init__(self, profile: Profile, tuning: Tuning, axis: str) -> None:
+    def __init__(
+        self, profile: Profile, tuning: Tuning, axis: str, predictor: Predictor | None = None
+    ) -> None:
         ts = profile.ts_s
         self._ts = ts
         self._model = from_profile(profile.model, ts)
@@ -185,10 +200,11 @@ class AxisChain:
         self._tracker_delay = tracker
         self._horizon = profile.samples(tuning.horizon_s)
         self._set_leads(self._delay)
-        tuned = profile.model_copy(update={"tuning": tuning})  # predictors read the latency
         self._predictor_name = tuning.predictor
+        if predictor is None:
+            predictor = make_predictor(tuning.predictor, _tuned(profile, tuning))
         self._predictor = ScoredPredictor(
-            make_predictor(tuning.predictor, tuned),
+            predictor,
             score_lead=tracker + self._delay,
             ts_s=ts,
             time_constant_s=RELIABILITY_MEMORY_S,
@@ -486,7 +502,11 @@ class CouchChain:
 
     def __init__(self, profile: Profile, tuning: Tuning, axes: tuple[str, ...] = AXES) -> None:
         self.profile, self.tuning, self.axes = profile, tuning, axes
-        self._chains = {axis: AxisChain(profile, tuning, axis) for axis in axes}
+        self._bank = tuned_bank(profile, tuning, len(axes))
+        self._chains = {
+            axis: AxisChain(profile, tuning, axis, predictor)
+            for axis, predictor in zip(axes, self._bank.predictors, strict=True)
+        }
         self._gate = BeamGate(tuning.gating, profile.ts_s)
         self._fault = False
         self._unstable: tuple[str, ...] = ()
@@ -549,6 +569,7 @@ class CouchChain:
         """
         run = enabled and not self._fault and not self._unstable
         home = any(c.loop_unstable for c in self._chains.values())
+        self._bank.take(target_mm)
         ticks = {}
         for i, (axis, chain) in enumerate(self._chains.items()):
             sample = None if target_mm is None else float(target_mm[i])

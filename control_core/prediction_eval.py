@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_core.predictors import make_predictor
+from control_core.predictors import make_bank
 from control_core.predictors.auto import MAX_SCORE_LEAD_S, with_auto_params
 from control_core.profile import AXES, Profile
 from control_core.signals.trajectory import Trajectory
@@ -48,14 +48,15 @@ def forecasts(
     lead: int,
     clock: Callable[[], float] | None = None,
 ) -> tuple[np.ndarray, float | None]:
-    """Run predictor ``name`` over one axis' samples.
+    """Run predictor ``name`` over the samples of one or more axes, built as one bank (so
+    that a joint predictor sees every axis).
 
     Parameters
     ----------
-    samples : ndarray (n,)
+    samples : ndarray (n,) or (n, axes)
         Tracker samples (mm).
     visible : ndarray of bool (n,)
-        False where the marker was lost (the sample is withheld).
+        False where the marker was lost (the tick's samples are withheld).
     lead : int >= 0
         Samples ahead.
     clock : callable, optional
@@ -63,22 +64,27 @@ def forecasts(
 
     Returns
     -------
-    predicted : ndarray (n,)
+    predicted : ndarray, the shape of ``samples``
         ``predicted[k]`` is the forecast made at tick k for tick k + lead.
     us_per_sample : float or None
-        Median µs per update + forecast, when timed.
+        Median over ticks of the µs per update + forecast of one axis, when timed.
     """
-    predictor = make_predictor(name, profile)
+    frames = samples.reshape(len(samples), -1)
+    n_axes = frames.shape[1]
+    bank = make_bank(name, profile, n_axes)
     leads = np.array([lead])
-    predicted = np.empty(len(samples))
-    costs = np.empty(len(samples)) if clock else None
-    for k, (z, seen) in enumerate(zip(samples.tolist(), visible.tolist(), strict=True)):
+    predicted = np.empty(frames.shape)
+    costs = np.empty(len(frames)) if clock else None
+    for k, (frame, seen) in enumerate(zip(frames, visible.tolist(), strict=True)):
         start = clock() if clock else 0.0
-        predictor.update(z if seen else None)
-        predicted[k] = predictor.forecast(leads)[0]
+        bank.take(frame if seen else None)
+        for i, predictor in enumerate(bank.predictors):
+            predictor.update(float(frame[i]) if seen else None)
+            predicted[k, i] = predictor.forecast(leads)[0]
         if clock:
             costs[k] = clock() - start
-    return predicted, (float(np.median(costs)) * 1e6 if clock else None)
+    us = float(np.median(costs)) * 1e6 / n_axes if clock else None
+    return predicted.reshape(samples.shape), us
 
 
 def auto_scored_at(profile: Profile, lead_s: float) -> Profile:
@@ -135,12 +141,14 @@ def evaluate(
     profile = auto_scored_at(profile, latency_s)
     rng = np.random.default_rng(seed)
     first = profile.samples(warmup_s)
-    axes, costs = {}, []
-    for axis in trajectory.moving_axes:
-        truth = trajectory.target_mm[:, AXES.index(axis)]
-        samples = truth + rng.normal(0.0, noise_mm, truth.shape) if noise_mm else truth
-        predicted, cost = forecasts(name, profile, samples, trajectory.valid, lead, clock)
-        axes[axis] = score_axis(truth, predicted, trajectory.valid, lead, first)
-        if cost is not None:
-            costs.append(cost)
-    return PredictionResult(axes=axes, us_per_sample=float(np.median(costs)) if costs else None)
+    moving = trajectory.moving_axes
+    truth = trajectory.target_mm[:, [AXES.index(axis) for axis in moving]]
+    samples = np.column_stack(  # one axis after the other, as the noise was always drawn
+        [t + rng.normal(0.0, noise_mm, t.shape) if noise_mm else t for t in truth.T]
+    )
+    predicted, cost = forecasts(name, profile, samples, trajectory.valid, lead, clock)
+    axes = {
+        axis: score_axis(truth[:, i], predicted[:, i], trajectory.valid, lead, first)
+        for i, axis in enumerate(moving)
+    }
+    return PredictionResult(axes=axes, us_per_sample=cost)

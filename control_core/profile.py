@@ -195,14 +195,18 @@ class Gating(_Frozen):
         return self
 
 
+PredictorName = Literal[
+    "none", "cv-kalman", "ridge", "ridge-3d", "nlms", "wlms", "harmonic", "auto"
+]
+"""The predictors a tuning may name (``control_core.predictors.PREDICTORS``)."""
+
+
 class Tuning(_Frozen):
     """What a physicist tunes; one frozen object swapped in at a tick boundary."""
 
     latency_s: Annotated[float, Field(ge=0, le=1.5)] | Literal["auto"]
     horizon_s: float = Field(ge=0.04, le=1.0)
-    predictor: Literal["none", "cv-kalman", "ridge", "nlms", "wlms", "harmonic", "auto"] = (
-        "cv-kalman"
-    )
+    predictor: PredictorName = "cv-kalman"
     controller: Literal["mpc", "pid", "pid-ff", "smith-pid", "none"] = "mpc"
     axes: dict[Literal["lat", "long", "vert"], AxisTuning]
     gating: Gating

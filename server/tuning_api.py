@@ -12,9 +12,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, WithJsonSchema
 
-from control_core.profile import Tuning
+from control_core.profile import PredictorName, Tuning
 
-PredictorName = Literal["none", "cv-kalman", "ridge", "nlms", "wlms", "harmonic", "auto"]
 ControllerName = Literal["mpc", "pid", "pid-ff", "smith-pid", "none"]
 AxisName = Literal["lat", "long", "vert"]
 LATENCY_RANGE_S = (0.02, 1.5)

@@ -58,7 +58,16 @@ TUNING_FIELDS = (
     *(f"axes.{axis}.{weight}" for axis in AXES for weight in ("q", "r")),
 )
 SELECTS = {
-    "predictor.name": {"none", "cv-kalman", "ridge", "nlms", "wlms", "harmonic", "auto"},
+    "predictor.name": {
+        "none",
+        "cv-kalman",
+        "ridge",
+        "ridge-3d",
+        "nlms",
+        "wlms",
+        "harmonic",
+        "auto",
+    },
     "gating.method": {"current", "predictive"},
 }
 OPERATOR_CONTROLS = (

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from filterpy.kalman import KalmanFilter
 from control_core.predictors import PREDICTORS, Predictor, make_predictor
 from control_core.predictors.cv_kalman import INITIAL_VELOCITY_STD_MM_S, CvKalmanPredictor
 from control_core.predictors.hold import HoldPredictor
-from control_core.profile import CvKalman, Profile, parse_profile
+from control_core.profile import CvKalman, PredictorName, Profile, parse_profile
 from control_core.signals.scenarios import builtin_scenario
 
 TS = 0.02
@@ -232,3 +233,7 @@ def test_make_predictor_uses_profile_values():
 def test_make_predictor_rejects_unknown_name():
     with pytest.raises(ValueError, match=r"'fuzzy-logic'.*known: .*cv-kalman"):
         make_predictor("fuzzy-logic", _profile())
+
+
+def test_tuning_names_every_registered_predictor():
+    assert typing.get_args(PredictorName) == PREDICTORS

@@ -103,3 +103,17 @@ def test_same_seed_same_run_and_different_seed_different_noise():
     a, b, c = simulate(duration=10), simulate(duration=10), simulate(duration=10, seed=1)
     np.testing.assert_array_equal(a.error_mm, b.error_mm)
     assert np.abs(a.measured_mm - c.measured_mm).max() > 0.001
+
+
+def test_joint_ridge_cuts_the_small_axis_residual_in_closed_loop():
+    """The chain feeds ridge-3d's shared model every frame (no RuntimeError), and lat, the
+    small axis, borrows long's shape: less residual than with the one-axis ridge."""
+    ratios = {}
+    for predictor in ("ridge", "ridge-3d"):
+        run = simulate(predictor=predictor, scenario="breath-slow-deep", duration=90.0, seed=2)
+        errors, targets = run.error_mm[2500:], run.target_mm[2500:]
+        ratios[predictor] = np.sqrt(np.mean(errors**2, axis=0) / np.var(targets, axis=0))
+    # lat is axis 0 of the three the corpus moves (measured: lat 0.47 -> 0.32, long 0.33 ->
+    # 0.32, vert 0.37 -> 0.35 of the motion)
+    assert ratios["ridge-3d"][0] < 0.9 * ratios["ridge"][0], ratios
+    assert (ratios["ridge-3d"] < 1.1 * ratios["ridge"]).all(), ratios

@@ -7,7 +7,7 @@ import { AXES } from "./axes.js";
 import { h, setText } from "./dom.js";
 import { DASH } from "./format.js";
 
-const PREDICTORS = ["none", "cv-kalman", "ridge", "nlms", "wlms", "harmonic", "auto"];
+const PREDICTORS = ["none", "cv-kalman", "ridge", "ridge-3d", "nlms", "wlms", "harmonic", "auto"];
 const GATING_METHODS = ["current", "predictive"];
 const WEIGHT = "weight (dimensionless)";
 

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_core.predictors import PREDICTORS, make_predictor
-from control_core.predictors.base import Predictor, params_from_profile
+from control_core.predictors import PREDICTORS, make_bank, make_predictor
+from control_core.predictors.base import Predictor, PredictorBank, params_from_profile
 from control_core.predictors.scoring import ScoredPredictor
 from control_core.profile import Profile
 
@@ -300,3 +300,16 @@ def build(profile: Profile) -> AutoPredictor:
         profile.ts_s,
         score_lead(params, profile),
     )
+
+
+def build_bank(profile: Profile, n_axes: int) -> PredictorBank:
+    """The automatic predictor for ``n_axes`` axes: each axis' candidates come from one
+    bank per candidate, so that a joint candidate (ridge-3d) sees every axis."""
+    params = params_from_profile(AutoParams, profile, "auto")
+    banks = {name: make_bank(name, profile, n_axes) for name in params.candidates}
+    lead = score_lead(params, profile)
+    autos = tuple(
+        AutoPredictor({n: b.predictors[i] for n, b in banks.items()}, params, profile.ts_s, lead)
+        for i in range(n_axes)
+    )
+    return PredictorBank(autos, tuple(m for b in banks.values() for m in b.joint))

@@ -59,6 +59,33 @@ class Predictor(Protocol):
         ...
 
 
+class JointModel(Protocol):
+    """A model shared by the predictors of several axes, fed each tick's whole frame."""
+
+    def take(self, frame: np.ndarray | None) -> None:
+        """Take one tick's tracker frame (mm, one value per axis of the bank), or None."""
+        ...
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictorBank:
+    """One predictor per axis of a chain, built together.
+
+    The predictors of a joint predictor (``ridge-3d``) share a model that must see each
+    tick's whole tracker frame before any axis' predictor updates: call :meth:`take`, then
+    update every axis' predictor with its own sample.
+    """
+
+    predictors: tuple[Predictor, ...]
+    joint: tuple[JointModel, ...] = ()
+
+    def take(self, frame: np.ndarray | None) -> None:
+        """Give the joint models this tick's frame (mm per axis, None when the marker is
+        lost); nothing to do for predictors of one axis each."""
+        for model in self.joint:
+            model.take(frame)
+
+
 def valid_sample(z_mm: float | None) -> bool:
     """A usable tracker sample: present and finite."""
     return z_mm is not None and math.isfinite(z_mm)

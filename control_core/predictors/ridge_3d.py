@@ -1,0 +1,193 @@
+"""Online ridge regression on every axis' history ("ridge-3d").
+
+The axes of a breathing target move with one rhythm, but their tracker noise is
+independent, and the small ones are mostly noise: on the corpus `lat` moves 0.1-0.3 times
+as much as `long` with the same 0.1 mm noise, and a one-axis ridge leaves it at a relative
+RMSE of 0.39-0.58 where the same signal without noise gives 0.19-0.53. Regressing each
+axis' future on the regressors of all axes lets the small axes borrow the shape of the
+large one (and an axis that lags another read its future from it).
+
+Each axis keeps a one-axis :class:`~control_core.predictors.ridge.RidgePredictor` for its
+history and regressor, its predict-through in marker loss (continued with the one-axis
+one-step forecast: iterating the joint one compounds the errors of every axis, and on a
+test trace with frequent gaps left its forecasts in the gaps 1.3-1.7 times as far off),
+and the forecast until the joint fit. The joint model
+forecasts axis ``i``, ``L`` samples ahead, as
+
+    z_hat_i(k + L) = x_i(k) + W_i[L] @ [phi_1(k), ..., phi_m(k)],
+
+with ``phi_j`` axis ``j``'s binned regressor, and learns every ``W_i`` from one set of
+forgotten moments (the regressor is the same for every axis), refitted every
+``refit_interval`` pairs with the parameters of ``[predictors.ridge-3d]``
+(:class:`~control_core.predictors.ridge.RidgeParams`).
+
+The axes of a chain share one :class:`JointRidge`, which takes each tick's whole frame
+(:meth:`JointRidge.take`) before the axes' predictors update: a
+:class:`~control_core.predictors.base.PredictorBank` does this. Built alone for one axis, the
+predictor feeds its one-axis model itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control_core.predictors.base import PredictorBank, params_from_profile
+from control_core.predictors.ridge import RidgeMoments, RidgeParams, RidgePredictor
+from control_core.profile import Profile
+
+
+class JointRidge:
+    """The joint ridge model of ``n_axes`` axes.
+
+    Parameters
+    ----------
+    params : RidgeParams
+    ts_s : float > 0
+        Sample time (s).
+    n_axes : int >= 1
+    """
+
+    def __init__(self, params: RidgeParams, ts_s: float, n_axes: int) -> None:
+        if n_axes < 1:
+            raise ValueError(f"n_axes must be >= 1, got {n_axes}")
+        self.params = params
+        self._forget = math.exp(-ts_s / params.memory_s)
+        self._warmup = max(1, round(params.warmup_s / ts_s))
+        self._d = params.taps
+        self._weights = np.zeros((n_axes, params.max_lead + 1, self._d * n_axes))
+        self._phi = np.zeros(self._d * n_axes)
+        self.axes = [RidgePredictor(params, ts_s) for _ in range(n_axes)]
+        self.takes = 0
+        """Frames taken since construction (never reset)."""
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample and everything learnt, on every axis."""
+        n, lead = len(self.axes), self.params.max_lead
+        self._weights[:] = 0.0
+        self._phi[:] = 0.0
+        for axis in self.axes:
+            axis.reset()
+        self._moments = RidgeMoments(
+            self._d * n, n * lead, self._forget, self.params.refit_interval
+        )
+        self.trained = False
+
+    def take(self, frame: np.ndarray | None) -> None:
+        """Take one tick's tracker frame (mm, one value per axis), or None when the marker
+        is lost; a non-finite value is no sample on its axis. A pair is learnt only when
+        every axis completes one."""
+        for i, axis in enumerate(self.axes):
+            axis.update(None if frame is None else float(frame[i]))
+        self.takes += 1
+        self._phi = np.concatenate([axis.regressor() for axis in self.axes])
+        if frame is not None and all(axis.pair_complete for axis in self.axes):
+            self._learn()
+
+    def _learn(self) -> None:
+        lead = self.params.max_lead
+        phi = np.concatenate([axis.regressor(lead) for axis in self.axes])
+        motion = np.concatenate([axis.motion_since(lead) for axis in self.axes])
+        if self._moments.add(phi, motion) and self._moments.pairs >= self._warmup:
+            solution = self._moments.solve(self.params.regularisation)
+            for i in range(len(self.axes)):
+                self._weights[i, 1:] = solution[:, i * lead : (i + 1) * lead].T
+            self.trained = True
+
+    def weights(self, i: int) -> np.ndarray:
+        """A copy of axis ``i``'s joint weights, shape (max_lead + 1, d * n_axes): row ``L``
+        maps the joint regressor (axis 0's bins first) to the motion ``L`` samples ahead
+        relative to the latest sample (row 0 is zero)."""
+        return self._weights[i].copy()
+
+    def forecast(self, i: int, leads: np.ndarray) -> np.ndarray:
+        """Axis ``i``'s predicted target (mm) ``leads`` samples after the latest tick: the
+        one-axis ridge's until the joint fit and while holding through a long gap."""
+        axis = self.axes[i]
+        if not self.trained or not axis.ready or axis.holding:
+            return axis.forecast(leads)
+        rows = np.minimum(np.asarray(leads), self.params.max_lead)
+        return axis.latest + self._weights[i, rows] @ self._phi
+
+    def forecast_at(self, i: int, lead: int) -> float:
+        """:meth:`forecast` of axis ``i`` at one lead (samples, >= 0)."""
+        axis = self.axes[i]
+        if not self.trained or not axis.ready or axis.holding:
+            return axis.forecast_at(lead)
+        return axis.latest + float(self._weights[i, min(lead, self.params.max_lead)] @ self._phi)
+
+
+class JointRidgeAxis:
+    """One axis' view of a :class:`JointRidge` (a :class:`~control_core.predictors.Predictor`).
+
+    Parameters
+    ----------
+    model : JointRidge
+    index : int
+        The axis' index in the model's frames.
+    feeds : bool
+        True when this view is the model's only user and feeds it the samples itself
+        (one axis built alone); otherwise each tick's frame was taken before ``update``,
+        which only checks that it was (the sample itself is the frame's).
+    """
+
+    def __init__(self, model: JointRidge, index: int, feeds: bool) -> None:
+        self.model, self.index, self.feeds = model, index, feeds
+        self._takes_seen = model.takes  # the model's frame count at this view's last update
+
+    def update(self, z_mm: float | None) -> None:
+        """Take this tick's sample (mm), or ``None``.
+
+        Raises
+        ------
+        RuntimeError
+            If the model was not given this tick's frame first (a shared model).
+        """
+        if self.feeds:
+            self.model.take(None if z_mm is None else np.array([z_mm]))
+        elif self.model.takes == self._takes_seen:
+            raise RuntimeError(
+                f"ridge-3d axis {self.index}: no frame taken since this axis' last update; "
+                "take() each tick's frame before the axes update"
+            )
+        self._takes_seen = self.model.takes
+
+    def forecast(self, leads: np.ndarray) -> np.ndarray:
+        """Predicted target (mm) ``leads`` samples after the latest tick."""
+        return self.model.forecast(self.index, leads)
+
+    def forecast_at(self, lead: int) -> float:
+        """:meth:`forecast` at one lead (samples, >= 0)."""
+        return self.model.forecast_at(self.index, lead)
+
+    @property
+    def ready(self) -> bool:
+        """True once the model has taken a frame with a valid sample."""
+        return self.model.axes[self.index].ready
+
+    @property
+    def trained(self) -> bool:
+        """True once the joint model has been fitted (until then the forecast holds)."""
+        return self.model.trained
+
+    def reset(self) -> None:
+        """Forget everything; a shared model forgets every axis."""
+        self.model.reset()
+
+
+def _params(profile: Profile) -> RidgeParams:
+    return params_from_profile(RidgeParams, profile, "ridge-3d")
+
+
+def build(profile: Profile) -> JointRidgeAxis:
+    """ridge-3d for one axis alone (it feeds itself), with ``[predictors.ridge-3d]``."""
+    return JointRidgeAxis(JointRidge(_params(profile), profile.ts_s, 1), 0, feeds=True)
+
+
+def build_bank(profile: Profile, n_axes: int) -> PredictorBank:
+    """ridge-3d for ``n_axes`` axes sharing one model, which the bank feeds each frame."""
+    model = JointRidge(_params(profile), profile.ts_s, n_axes)
+    views = tuple(JointRidgeAxis(model, i, feeds=False) for i in range(n_axes))
+    return PredictorBank(views, (model,))
