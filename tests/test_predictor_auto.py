@@ -345,7 +345,7 @@ def test_default_candidates_are_all_built():
 
 
 def test_candidates_from_a_toml_list():
-    auto = auto_module.build(_with({"candidates": ["ridge", "harmonic"]}))
+    auto = make_predictor("auto", _with({"candidates": ["ridge", "harmonic"]}))
     assert list(auto.errors) == ["ridge", "harmonic"]
 
 
@@ -364,7 +364,7 @@ def test_with_auto_params_keeps_the_other_auto_parameters():
 @pytest.mark.parametrize("names", [["ridge", "crystal-ball"], ["auto"]])
 def test_bad_candidates_are_profile_errors(names):
     with pytest.raises(ProfileError, match="predictors.auto: candidates"):
-        auto_module.build(_with({"candidates": names}))
+        make_predictor("auto", _with({"candidates": names}))
 
 
 @pytest.mark.parametrize(

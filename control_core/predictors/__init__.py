@@ -1,8 +1,8 @@
 """Target-motion predictors, one per axis, all behind :class:`base.Predictor`.
 
-Each predictor lives in its own module with a ``build(profile)`` function (and, when the
-axes' predictors share a model, ``build_bank(profile, n_axes)``); this package maps the
-names used in tuning and on the command line to those modules.
+Each predictor lives in its own module with a ``build(profile)`` function for one axis, or,
+when the axes' predictors share a model, ``build_bank(profile, n_axes)``; this package maps
+the names used in tuning and on the command line to those modules.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-from control_core.predictors.base import Predictor, PredictorBank
+from control_core.predictors.base import Predictor, PredictorBank, SelfFedPredictor
 from control_core.profile import Profile
 
 _MODULES: dict[str, str] = {
@@ -35,7 +35,8 @@ def _module(name: str) -> ModuleType:
 
 
 def make_predictor(name: str, profile: Profile) -> Predictor:
-    """Build the predictor called ``name`` (one of :data:`PREDICTORS`) for one axis alone.
+    """Build the predictor called ``name`` (one of :data:`PREDICTORS`) for one axis alone;
+    a joint one feeds its model itself.
 
     Raises
     ------
@@ -44,7 +45,8 @@ def make_predictor(name: str, profile: Profile) -> Predictor:
     ProfileError
         If the profile's ``[predictors.<name>]`` overrides are invalid.
     """
-    return _module(name).build(profile)
+    bank = make_bank(name, profile, 1)
+    return SelfFedPredictor(bank) if bank.joint else bank.predictors[0]
 
 
 def make_bank(name: str, profile: Profile, n_axes: int) -> PredictorBank:

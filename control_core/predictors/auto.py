@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_core.predictors import PREDICTORS, make_bank, make_predictor
+from control_core.predictors import PREDICTORS, make_bank
 from control_core.predictors.base import Predictor, PredictorBank, params_from_profile
 from control_core.predictors.scoring import ScoredPredictor
 from control_core.profile import Profile
@@ -42,7 +42,8 @@ class AutoParams:
         Candidates whose module is not installed are left out when built from a profile.
         The default leaves out nlms and wlms: on the corpus they were never the best
         predictor, and in the closed loop they cost half of ``auto``'s time for a mean
-        residual ratio 0.005 lower (README, "auto's candidates").
+        residual ratio 0.005 lower (README, "auto's candidates"). It keeps ridge beside
+        ridge-3d: the largest axis often does better with its own history alone.
     switch_margin : float, 0 to 0.9
         A challenger must have a running error below ``(1 - switch_margin)`` times the
         active candidate's.
@@ -58,7 +59,7 @@ class AutoParams:
         ``"auto"``) plus ``tuning.horizon_s``.
     """
 
-    candidates: tuple[str, ...] = ("cv-kalman", "ridge", "harmonic")
+    candidates: tuple[str, ...] = ("cv-kalman", "ridge-3d", "ridge", "harmonic")
     switch_margin: float = 0.1
     dwell_s: float = 1.0
     crossfade_s: float = 0.5
@@ -291,20 +292,10 @@ def with_auto_params(profile: Profile, **params: object) -> Profile:
     return profile.model_copy(update={"predictors": {**profile.predictors, "auto": auto}})
 
 
-def build(profile: Profile) -> AutoPredictor:
-    """The automatic predictor for one axis, with the profile's ``[predictors.auto]``."""
-    params = params_from_profile(AutoParams, profile, "auto")
-    return AutoPredictor(
-        {name: make_predictor(name, profile) for name in params.candidates},
-        params,
-        profile.ts_s,
-        score_lead(params, profile),
-    )
-
-
 def build_bank(profile: Profile, n_axes: int) -> PredictorBank:
-    """The automatic predictor for ``n_axes`` axes: each axis' candidates come from one
-    bank per candidate, so that a joint candidate (ridge-3d) sees every axis."""
+    """The automatic predictor for ``n_axes`` axes, with the profile's ``[predictors.auto]``:
+    each axis' candidates come from one bank per candidate, so that a joint candidate
+    (ridge-3d) sees every axis."""
     params = params_from_profile(AutoParams, profile, "auto")
     banks = {name: make_bank(name, profile, n_axes) for name in params.candidates}
     lead = score_lead(params, profile)

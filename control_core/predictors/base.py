@@ -86,6 +86,42 @@ class PredictorBank:
             model.take(frame)
 
 
+class SelfFedPredictor:
+    """The predictor of a one-axis bank with joint models, feeding them its own samples: a
+    joint predictor (or ``auto`` with one among its candidates) used on one axis alone.
+    Its other attributes are the inner predictor's."""
+
+    def __init__(self, bank: PredictorBank) -> None:
+        (self.inner,) = bank.predictors
+        self._bank = bank
+
+    def update(self, z_mm: float | None) -> None:
+        """Take this tick's sample (mm), or ``None``."""
+        self._bank.take(None if z_mm is None else np.array([z_mm], dtype=float))
+        self.inner.update(z_mm)
+
+    def forecast(self, leads: np.ndarray) -> np.ndarray:
+        """Predicted target (mm) ``leads`` samples after the latest tick."""
+        return self.inner.forecast(leads)
+
+    def forecast_at(self, lead: int) -> float:
+        """:meth:`forecast` at one lead (samples, >= 0)."""
+        return self.inner.forecast_at(lead)
+
+    @property
+    def ready(self) -> bool:
+        """True once a valid sample has been taken since construction or reset."""
+        return self.inner.ready
+
+    def reset(self) -> None:
+        """Forget every sample, as if newly built."""
+        self.inner.reset()
+
+    def __getattr__(self, name: str) -> Any:
+        """Everything else the inner predictor shows (``trained``, ``auto``'s ``active``)."""
+        return getattr(self.inner, name)
+
+
 def valid_sample(z_mm: float | None) -> bool:
     """A usable tracker sample: present and finite."""
     return z_mm is not None and math.isfinite(z_mm)

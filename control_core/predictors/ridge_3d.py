@@ -11,8 +11,8 @@ Each axis keeps a one-axis :class:`~control_core.predictors.ridge.RidgePredictor
 history and regressor, its predict-through in marker loss (continued with the one-axis
 one-step forecast: iterating the joint one compounds the errors of every axis, and on a
 test trace with frequent gaps left its forecasts in the gaps 1.3-1.7 times as far off),
-and the forecast until the joint fit. The joint model
-forecasts axis ``i``, ``L`` samples ahead, as
+and the forecast until the joint fit. The joint model forecasts axis ``i``, ``L`` samples
+ahead, as
 
     z_hat_i(k + L) = x_i(k) + W_i[L] @ [phi_1(k), ..., phi_m(k)],
 
@@ -23,8 +23,8 @@ forgotten moments (the regressor is the same for every axis), refitted every
 
 The axes of a chain share one :class:`JointRidge`, which takes each tick's whole frame
 (:meth:`JointRidge.take`) before the axes' predictors update: a
-:class:`~control_core.predictors.base.PredictorBank` does this. Built alone for one axis, the
-predictor feeds its one-axis model itself.
+:class:`~control_core.predictors.base.PredictorBank` does this. Built for one axis alone
+(``make_predictor``), it forecasts as ``ridge`` does.
 """
 
 from __future__ import annotations
@@ -120,21 +120,19 @@ class JointRidge:
 
 
 class JointRidgeAxis:
-    """One axis' view of a :class:`JointRidge` (a :class:`~control_core.predictors.Predictor`).
+    """One axis' view of a :class:`JointRidge` (a :class:`~control_core.predictors.Predictor`),
+    whose tick's frame the model has taken before ``update``, which only checks that it
+    was (the sample itself is the frame's).
 
     Parameters
     ----------
     model : JointRidge
     index : int
         The axis' index in the model's frames.
-    feeds : bool
-        True when this view is the model's only user and feeds it the samples itself
-        (one axis built alone); otherwise each tick's frame was taken before ``update``,
-        which only checks that it was (the sample itself is the frame's).
     """
 
-    def __init__(self, model: JointRidge, index: int, feeds: bool) -> None:
-        self.model, self.index, self.feeds = model, index, feeds
+    def __init__(self, model: JointRidge, index: int) -> None:
+        self.model, self.index = model, index
         self._takes_seen = model.takes  # the model's frame count at this view's last update
 
     def update(self, z_mm: float | None) -> None:
@@ -143,11 +141,9 @@ class JointRidgeAxis:
         Raises
         ------
         RuntimeError
-            If the model was not given this tick's frame first (a shared model).
+            If the model was not given this tick's frame first.
         """
-        if self.feeds:
-            self.model.take(None if z_mm is None else np.array([z_mm]))
-        elif self.model.takes == self._takes_seen:
+        if self.model.takes == self._takes_seen:
             raise RuntimeError(
                 f"ridge-3d axis {self.index}: no frame taken since this axis' last update; "
                 "take() each tick's frame before the axes update"
@@ -169,7 +165,9 @@ class JointRidgeAxis:
 
     @property
     def trained(self) -> bool:
-        """True once the joint model has been fitted (until then the forecast holds)."""
+        """True once the joint model has been fitted (until then the forecast is the
+        one-axis ridge's, which holds until its own first fit: the same tick when every
+        axis has its samples)."""
         return self.model.trained
 
     def reset(self) -> None:
@@ -181,13 +179,8 @@ def _params(profile: Profile) -> RidgeParams:
     return params_from_profile(RidgeParams, profile, "ridge-3d")
 
 
-def build(profile: Profile) -> JointRidgeAxis:
-    """ridge-3d for one axis alone (it feeds itself), with ``[predictors.ridge-3d]``."""
-    return JointRidgeAxis(JointRidge(_params(profile), profile.ts_s, 1), 0, feeds=True)
-
-
 def build_bank(profile: Profile, n_axes: int) -> PredictorBank:
     """ridge-3d for ``n_axes`` axes sharing one model, which the bank feeds each frame."""
     model = JointRidge(_params(profile), profile.ts_s, n_axes)
-    views = tuple(JointRidgeAxis(model, i, feeds=False) for i in range(n_axes))
+    views = tuple(JointRidgeAxis(model, i) for i in range(n_axes))
     return PredictorBank(views, (model,))
