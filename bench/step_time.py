@@ -2,7 +2,7 @@
 
 Goals (issue 2): step p99 < 1 ms; simulate paper-sinusoid >= 200x real time. Measured side
 by side in one run with the paper's cv-kalman predictor and with the default ``auto``
-(which runs three predictors per axis).
+(which runs its candidate predictors on every axis).
 Run: .venv/bin/python bench/step_time.py [--ticks N] [--repeats R]
 """
 
