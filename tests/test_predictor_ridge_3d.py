@@ -44,7 +44,7 @@ def test_joint_weights_are_the_forgotten_least_squares_fit():
     _, samples = _three_axes(30.0, seed=4)
     model = JointRidge(params, bs.TS, 3)
     k = 0
-    while k < 600 or model._moments.pairs % params.refit_interval:  # stop just after a fit
+    while k < 1100 or model._moments.pairs % params.refit_interval:  # just after a fit
         model.take(samples[k])
         k += 1
     assert model.trained
@@ -153,3 +153,22 @@ def test_profile_overrides_and_errors():
     bad = PROFILE.model_copy(update={"predictors": {"ridge-3d": {"tapz": 8}}})
     with pytest.raises(ProfileError, match=r"predictors\.ridge-3d\.tapz"):
         make_bank("ridge-3d", bad, 3)
+
+
+def test_joint_fit_waits_for_as_many_pairs_per_weight_as_ridge():
+    """Three axes, three times the weights: the joint fit comes after three times the
+    one-axis warm-up; until then each axis forecasts with its one-axis ridge."""
+    params = RidgeParams()
+    _, samples = _three_axes(30.0, seed=9)
+    model, alone = JointRidge(params, bs.TS, 3), JointRidge(params, bs.TS, 1)
+    warmup = round(params.warmup_s / bs.TS)
+    leads = np.array([1, 22])
+    for frame in samples:
+        model.take(frame)
+        alone.take(frame[1:2])
+        pairs = model._moments.pairs
+        if pairs < 3 * warmup:
+            assert not model.trained
+            np.testing.assert_array_equal(model.forecast(1, leads), alone.forecast(0, leads))
+    assert model.trained and model.axes[1].trained
+    assert pairs >= 3 * warmup

@@ -11,7 +11,8 @@ Each axis keeps a one-axis :class:`~control_core.predictors.ridge.RidgePredictor
 history and regressor, its predict-through in marker loss (continued with the one-axis
 one-step forecast: iterating the joint one compounds the errors of every axis, and on a
 test trace with frequent gaps left its forecasts in the gaps 1.3-1.7 times as far off),
-and the forecast until the joint fit. The joint model forecasts axis ``i``, ``L`` samples
+and the forecast until the joint fit, which waits for ``n_axes`` times the one-axis
+warm-up (the same pairs per weight). The joint model forecasts axis ``i``, ``L`` samples
 ahead, as
 
     z_hat_i(k + L) = x_i(k) + W_i[L] @ [phi_1(k), ..., phi_m(k)],
@@ -54,7 +55,10 @@ class JointRidge:
             raise ValueError(f"n_axes must be >= 1, got {n_axes}")
         self.params = params
         self._forget = math.exp(-ts_s / params.memory_s)
-        self._warmup = max(1, round(params.warmup_s / ts_s))
+        # as many pairs per weight before the first fit as the one-axis ridge has: on
+        # breath-irregular seed 1 a fit after warmup_s (5 s) left lat's residual over the
+        # first 30 s at 2.22 times its motion, against 1.24 with the one-axis ridge
+        self._warmup = n_axes * max(1, round(params.warmup_s / ts_s))
         self._d = params.taps
         self._weights = np.zeros((n_axes, params.max_lead + 1, self._d * n_axes))
         self._phi = np.zeros(self._d * n_axes)
@@ -165,10 +169,9 @@ class JointRidgeAxis:
 
     @property
     def trained(self) -> bool:
-        """True once the joint model has been fitted (until then the forecast is the
-        one-axis ridge's, which holds until its own first fit: the same tick when every
-        axis has its samples)."""
-        return self.model.trained
+        """True once the forecast stops holding: the axis' one-axis ridge has been fitted
+        (it forecasts until the joint fit, ``n_axes`` times later)."""
+        return self.model.axes[self.index].trained
 
     def reset(self) -> None:
         """Forget everything; a shared model forgets every axis."""
