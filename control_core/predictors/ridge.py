@@ -64,6 +64,14 @@ class RidgeParams(BinnedParams):
         check_field(self.refit_interval >= 1, "refit_interval", self.refit_interval, ">= 1")
         check_field(self.warmup_s >= 0, "warmup_s", self.warmup_s, ">= 0")
 
+    def warmup_pairs(self, ts_s: float) -> int:
+        """Training pairs (>= 1) before the first fit at sample time ``ts_s`` (s)."""
+        return max(1, round(self.warmup_s / ts_s))
+
+    def new_moments(self, d: int, outputs: int, ts_s: float) -> RidgeMoments:
+        """Empty moments for a fit with these parameters, one pair per tick of ``ts_s``."""
+        return RidgeMoments(d, outputs, math.exp(-ts_s / self.memory_s), self.refit_interval)
+
 
 class RidgeMoments:
     """Exponentially forgotten sufficient statistics of a multi-output ridge regression,
@@ -144,13 +152,12 @@ class RidgePredictor(LinearLeadPredictor):
     """
 
     def __init__(self, params: RidgeParams, ts_s: float) -> None:
-        self._forget = math.exp(-ts_s / params.memory_s)
-        self._warmup = max(1, round(params.warmup_s / ts_s))
+        self._warmup = params.warmup_pairs(ts_s)
         super().__init__(binned_lags(params, ts_s), params, ts_s)
 
     def _reset_learning(self) -> None:
-        d, p = self._features.shape[0], self.params
-        self._moments = RidgeMoments(d, p.max_lead, self._forget, p.refit_interval)
+        d = self._features.shape[0]
+        self._moments = self.params.new_moments(d, self.params.max_lead, self.ts_s)
         self.trained = False
 
     def _learn(self) -> None:

@@ -30,12 +30,10 @@ The axes of a chain share one :class:`JointRidge`, which takes each tick's whole
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from control_core.predictors.base import PredictorBank, params_from_profile
-from control_core.predictors.ridge import RidgeMoments, RidgeParams, RidgePredictor
+from control_core.predictors.ridge import RidgeParams, RidgePredictor
 from control_core.profile import Profile
 
 
@@ -53,15 +51,15 @@ class JointRidge:
     def __init__(self, params: RidgeParams, ts_s: float, n_axes: int) -> None:
         if n_axes < 1:
             raise ValueError(f"n_axes must be >= 1, got {n_axes}")
-        self.params = params
-        self._forget = math.exp(-ts_s / params.memory_s)
+        self.params, self._ts = params, ts_s
         # as many pairs per weight before the first fit as the one-axis ridge has: on
         # breath-irregular seed 1 a fit after warmup_s (5 s) left lat's residual over the
         # first 30 s at 2.22 times its motion, against 1.24 with the one-axis ridge
-        self._warmup = n_axes * max(1, round(params.warmup_s / ts_s))
+        self._warmup = n_axes * params.warmup_pairs(ts_s)
         self._d = params.taps
         self._weights = np.zeros((n_axes, params.max_lead + 1, self._d * n_axes))
-        self._phi = np.zeros(self._d * n_axes)
+        self._phi = np.zeros(self._d * n_axes)  # the joint regressor of the latest tick
+        self._pair_phi = np.zeros(self._d * n_axes)  # that of the pair being learnt
         self.axes = [RidgePredictor(params, ts_s) for _ in range(n_axes)]
         self.takes = 0
         """Frames taken since construction (never reset)."""
@@ -74,9 +72,7 @@ class JointRidge:
         self._phi[:] = 0.0
         for axis in self.axes:
             axis.reset()
-        self._moments = RidgeMoments(
-            self._d * n, n * lead, self._forget, self.params.refit_interval
-        )
+        self._moments = self.params.new_moments(self._d * n, n * lead, self._ts)
         self.trained = False
 
     def take(self, frame: np.ndarray | None) -> None:
@@ -86,19 +82,30 @@ class JointRidge:
         for i, axis in enumerate(self.axes):
             axis.update(None if frame is None else float(frame[i]))
         self.takes += 1
-        self._phi = np.concatenate([axis.regressor() for axis in self.axes])
+        self._gather(self._phi, ago=0)
         if frame is not None and all(axis.pair_complete for axis in self.axes):
             self._learn()
 
+    def _gather(self, out: np.ndarray, ago: int) -> None:
+        """Write the axes' regressors of the tick ``ago`` ticks back into ``out``, axis 0's
+        bins first (no allocation in the tick)."""
+        for i, axis in enumerate(self.axes):
+            out[i * self._d : (i + 1) * self._d] = axis.regressor(ago)
+
     def _learn(self) -> None:
         lead = self.params.max_lead
-        phi = np.concatenate([axis.regressor(lead) for axis in self.axes])
+        self._gather(self._pair_phi, ago=lead)
         motion = np.concatenate([axis.motion_since(lead) for axis in self.axes])
-        if self._moments.add(phi, motion) and self._moments.pairs >= self._warmup:
+        if self._moments.add(self._pair_phi, motion) and self._moments.pairs >= self._warmup:
             solution = self._moments.solve(self.params.regularisation)
             for i in range(len(self.axes)):
                 self._weights[i, 1:] = solution[:, i * lead : (i + 1) * lead].T
             self.trained = True
+
+    def _one_axis(self, axis: RidgePredictor) -> bool:
+        """The axis forecasts with its one-axis ridge: before the joint fit, before its
+        first sample, and while it holds through a long gap."""
+        return not self.trained or not axis.ready or axis.holding
 
     def weights(self, i: int) -> np.ndarray:
         """A copy of axis ``i``'s joint weights, shape (max_lead + 1, d * n_axes): row ``L``
@@ -110,7 +117,7 @@ class JointRidge:
         """Axis ``i``'s predicted target (mm) ``leads`` samples after the latest tick: the
         one-axis ridge's until the joint fit and while holding through a long gap."""
         axis = self.axes[i]
-        if not self.trained or not axis.ready or axis.holding:
+        if self._one_axis(axis):
             return axis.forecast(leads)
         rows = np.minimum(np.asarray(leads), self.params.max_lead)
         return axis.latest + self._weights[i, rows] @ self._phi
@@ -118,7 +125,7 @@ class JointRidge:
     def forecast_at(self, i: int, lead: int) -> float:
         """:meth:`forecast` of axis ``i`` at one lead (samples, >= 0)."""
         axis = self.axes[i]
-        if not self.trained or not axis.ready or axis.holding:
+        if self._one_axis(axis):
             return axis.forecast_at(lead)
         return axis.latest + float(self._weights[i, min(lead, self.params.max_lead)] @ self._phi)
 
