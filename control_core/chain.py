@@ -498,11 +498,20 @@ class CouchChain:
     tuning : Tuning
     axes : tuple of str
         The axes to run (default all three; the simulator runs only the moving ones).
+    bank : PredictorBank, optional
+        One predictor per axis; by default ``tuning.predictor`` built for the axes
+        (:func:`tuned_bank`). ``bench/control_floor.py`` passes the true future instead.
     """
 
-    def __init__(self, profile: Profile, tuning: Tuning, axes: tuple[str, ...] = AXES) -> None:
+    def __init__(
+        self,
+        profile: Profile,
+        tuning: Tuning,
+        axes: tuple[str, ...] = AXES,
+        bank: PredictorBank | None = None,
+    ) -> None:
         self.profile, self.tuning, self.axes = profile, tuning, axes
-        self._bank = tuned_bank(profile, tuning, len(axes))
+        self._bank = tuned_bank(profile, tuning, len(axes)) if bank is None else bank
         self._chains = {
             axis: AxisChain(profile, tuning, axis, predictor)
             for axis, predictor in zip(axes, self._bank.predictors, strict=True)

@@ -17,6 +17,7 @@ from control_core.gating import GatingSummary, summarize_gating
 from control_core.latency import LatencyEstimate
 from control_core.metrics import axis_metrics
 from control_core.plants import make_couch_model
+from control_core.predictors import PredictorBank
 from control_core.profile import AXES, Profile, Simulation, Tuning
 from control_core.reliability import hold_code
 from control_core.signals.trajectory import Trajectory
@@ -75,7 +76,12 @@ class SimulationRun:
 
 
 def run_simulation(
-    trajectory: Trajectory, profile: Profile, tuning: Tuning, setup: Simulation, seed: int = 0
+    trajectory: Trajectory,
+    profile: Profile,
+    tuning: Tuning,
+    setup: Simulation,
+    seed: int = 0,
+    bank: PredictorBank | None = None,
 ) -> SimulationRun:
     """Run the chain in closed loop over a whole trajectory.
 
@@ -89,6 +95,8 @@ def run_simulation(
         Plant model, delays and tracker noise of the simulated system.
     seed : int
         Seeds the tracker and potentiometer noise.
+    bank : PredictorBank, optional
+        The predictors of the moving axes, instead of ``tuning.predictor``'s.
     """
     if abs(trajectory.ts_s - profile.ts_s) > 1e-12:
         raise ValueError(f"trajectory sampled at {trajectory.ts_s} s, profile at {profile.ts_s} s")
@@ -98,7 +106,7 @@ def run_simulation(
     n, m = target.shape
     rng = np.random.default_rng(seed)
     plants = [make_couch_model(setup.plant, profile, axis, rng) for axis in axes]
-    chain = CouchChain(profile, tuning, axes)
+    chain = CouchChain(profile, tuning, axes, bank)
     tracker_delay = profile.samples(setup.tracker_delay_s)
     drive_delay = profile.samples(setup.drive_delay_s + setup.extra_lag_s)
     tracker_noise = rng.normal(0.0, setup.tracker_noise_mm, size=(n, m))

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from variants import without_dead_zone_inverse
 
+from control_core.predictors import make_bank
 from control_core.profile import with_changes
 from control_core.signals.scenarios import builtin_scenario
 from control_core.simulation import run_simulation, zone_metrics
@@ -117,3 +118,21 @@ def test_joint_ridge_cuts_the_small_axis_residual_in_closed_loop():
     # 0.32, vert 0.37 -> 0.35 of the motion)
     assert ratios["ridge-3d"][0] < 0.9 * ratios["ridge"][0], ratios
     assert (ratios["ridge-3d"] < 1.1 * ratios["ridge"]).all(), ratios
+
+
+def test_a_bank_given_to_the_simulation_is_the_one_the_chain_runs():
+    """``run_simulation(bank=...)`` (bench/control_floor.py's true future) replaces the
+    tuning's predictors: ridge's own bank gives the same run, another bank another run."""
+    profile = load_profile()
+    tuning = with_changes(profile.tuning, "test", predictor="ridge")
+    tuned = profile.model_copy(update={"tuning": tuning})
+    trajectory = builtin_scenario("breath-regular", profile.ts_s).truncated(20.0)
+    n = len(trajectory.moving_axes)
+
+    def run(bank=None):
+        return run_simulation(trajectory, profile, tuning, profile.simulation, 0, bank)
+
+    own, given = run(), run(make_bank("ridge", tuned, n))
+    np.testing.assert_array_equal(given.error_mm, own.error_mm)
+    other = run(make_bank("cv-kalman", tuned, n))
+    assert np.abs(other.error_mm - own.error_mm).max() > 0.1
