@@ -38,20 +38,25 @@ class TrueFuture:
         self.reset()
 
     def reset(self) -> None:
+        """Back to before the first sample."""
         self._updates = 0
 
     def update(self, z_mm: float | None) -> None:
+        """Count the tick; the sample itself is not needed."""
         self._updates += 1
 
     def forecast(self, leads: np.ndarray) -> np.ndarray:
+        """The true target (mm) ``leads`` samples after the latest sample."""
         index = self._updates - 1 - self._delay + np.asarray(leads)
         return self._truth[np.clip(index, 0, len(self._truth) - 1)]
 
     def forecast_at(self, lead: int) -> float:
+        """:meth:`forecast` at one lead (samples)."""
         return float(self.forecast(np.array([lead]))[0])
 
     @property
     def ready(self) -> bool:
+        """True after the first update."""
         return self._updates > 0
 
 
