@@ -165,6 +165,13 @@ def timing(profile: Profile, tuning: Tuning) -> tuple[int, int]:
     return latency - delay, delay
 
 
+def with_drive_delay(profile: Profile, samples: int) -> Profile:
+    """``profile`` with the controller's model delay ``model.drive_delay_s`` set to
+    ``samples`` ticks."""
+    model = profile.model.model_copy(update={"drive_delay_s": samples * profile.ts_s})
+    return profile.model_copy(update={"model": model})
+
+
 def make_controller(
     profile: Profile, tuning: Tuning, axis: str, model: DiscreteAxisModel
 ) -> Controller:
@@ -196,16 +203,15 @@ class AxisChain:
         ts = profile.ts_s
         self._ts = ts
         self._model = from_profile(profile.model, ts)
-        tracker, self._delay = timing(profile, tuning)
+        tracker, delay = timing(profile, tuning)
         self._tracker_delay = tracker
         self._horizon = profile.samples(tuning.horizon_s)
-        self._set_leads(self._delay)
         self._predictor_name = tuning.predictor
         if predictor is None:
             predictor = make_predictor(tuning.predictor, _tuned(profile, tuning))
         self._predictor = ScoredPredictor(
             predictor,
-            score_lead=tracker + self._delay,
+            score_lead=tracker + delay,
             ts_s=ts,
             time_constant_s=RELIABILITY_MEMORY_S,
         )
@@ -215,18 +221,23 @@ class AxisChain:
         # just past the compensator's small band (V) in speed (mm/s)
         self._min_home_speed = 1.25 * profile.compensator.small_offset_v * self._model_gain
         self._observer = CouchObserver(self._model, profile.observer)
-        self._controller = make_controller(profile, tuning, axis, self._model)
+        self._controllers: dict[int, Controller] = {}  # by modelled drive delay (samples)
+        self._make_controller = lambda d: make_controller(
+            with_drive_delay(profile, d), tuning, axis, self._model
+        )
         self._compensator = DeadZoneInverse(profile.compensator)
         self._interface = profile.interface
         self._range = profile.axes[axis].range_mm
         self._torque = profile.torque
         self._latency = LatencyEstimator(
-            LatencyParams(), self._model, self._delay, tracker, ts, phase=7 * AXES.index(axis)
+            LatencyParams(), self._model, delay, tracker, ts, phase=7 * AXES.index(axis)
         )
         self._retimer = (
-            DelayRetimer(RetimingParams(), self._delay, ts) if tuning.latency_s == "auto" else None
+            DelayRetimer(RetimingParams(), delay, ts) if tuning.latency_s == "auto" else None
         )
-        self._pending = np.zeros(self._delay)  # commands sent but not acting yet, oldest first
+        longest = delay if self._retimer is None else self._retimer.longest
+        self._sent = np.zeros(longest)  # the last commands sent, oldest first
+        self._use_drive_delay(delay)
         self._u_prev = 0.0
         self._last_sample: float | None = None
         self._near_home = 0  # ticks in a row within HOMED_MM of where compensation started
@@ -239,19 +250,23 @@ class AxisChain:
         self._engaged = 0.0  # blend weight of the compensation reference, 0..1
         self._compensated = False  # the last tick compensated with the whole reference
         self._engage_step = ts / ENGAGE_S
-        self._home_steps = (
-            HOME_SPEED_MM_S * ts * np.arange(self._delay + 1, self._delay + 1 + self._horizon)
-        )
 
-    def _set_leads(self, drive_delay: int) -> None:
-        """Predictor leads for a drive delay (samples): the total latency compensated is the
-        tracker delay plus it. The controller's own model keeps the profile's drive delay:
-        with a perfect prediction of the paper sinusoid and the 0.08 s un-modelled lag,
-        re-modelling the delay inside the MPC left 0.27 mm after 20 s, correcting only the
-        lead 0.15 mm (measured; README)."""
+    def _use_drive_delay(self, drive_delay: int) -> None:
+        """Model a drive delay d (samples): the controller plans with d commands pending,
+        it steers y(k+d+1 ...), and the total latency compensated (the predictor lead) is
+        the tracker delay plus d."""
+        self._delay = drive_delay
+        controller = self._controllers.get(drive_delay)
+        if controller is None:
+            controller = self._controllers[drive_delay] = self._make_controller(drive_delay)
+        controller.reset()
+        self._controller = controller
         self._latency_samples = self._tracker_delay + drive_delay
         self._leads = np.arange(
             self._latency_samples + 1, self._latency_samples + self._horizon + 1
+        )
+        self._home_steps = (
+            HOME_SPEED_MM_S * self._ts * np.arange(drive_delay + 1, drive_delay + 1 + self._horizon)
         )
 
     @property
@@ -301,7 +316,7 @@ class AxisChain:
         else:
             self._unseen += 1
         marker_held = self._unseen <= self._marker_hold
-        pending = self._pending
+        pending = self._sent[-self._delay :]  # sent, not acting yet, oldest first
         position, velocity = self._observer.update(measured_mm, float(pending[0]))
         self._near_home = self._near_home + 1 if abs(position) <= HOMED_MM else 0
         reference = -self._predictor.forecast(self._leads)
@@ -354,12 +369,13 @@ class AxisChain:
             torque
         ) > self._torque.t_max * (1 + self._TORQUE_TOLERANCE)
         self._compensated = compensating and self._engaged >= 1.0
-        pending[:-1] = pending[1:]
-        pending[-1] = u_effective
+        sent = self._sent
+        sent[:-1] = sent[1:]
+        sent[-1] = u_effective
         self._u_prev = u_limited
         self._latency.update(u_effective, measured_mm, sample_mm)
         if self._retimer is not None and self._retimer.step(self._latency.estimate):
-            self._set_leads(self._retimer.delay)
+            self._use_drive_delay(self._retimer.delay)
         return AxisTick(
             u_v=u,
             u_limited_v=u_limited,

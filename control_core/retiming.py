@@ -1,7 +1,8 @@
-"""``latency_s = "auto"``: when to change the drive delay the compensated latency counts.
+"""``latency_s = "auto"``: when to change the drive delay d that the chain models.
 
 The online estimator (``control_core.latency``) measures the command-to-motion delay D; the
-chain then predicts the target tracker delay + d ahead. Changing d on a noisy estimate
+chain then predicts the target tracker delay + d ahead and its MPC plans with the last d
+commands pending. Changing d on a noisy estimate
 would shake the reference, so the rule, evaluated every tick, is:
 
 - an estimate counts only with confidence >= ``min_confidence``;
@@ -55,6 +56,11 @@ class DelayRetimer:
         self._hold = max(1, math.ceil(params.hold_s / ts_s - 1e-9))
         self.delay = modelled_delay
         self._differing = 0
+
+    @property
+    def longest(self) -> int:
+        """The longest drive delay (samples) the rule can reach."""
+        return self._hi
 
     def step(self, estimate: LatencyEstimate) -> bool:
         """Take this tick's estimate; return True when ``delay`` has just changed."""

@@ -1,11 +1,15 @@
 """latency_s = "auto": the retiming rule, and the closed loop finding the paper's 0.08 s."""
 
+import numpy as np
 import pytest
+from breathing_signals import sinusoid
+from variants import noiseless, without_dead_zone_inverse
 
 from control_core.latency import LatencyEstimate
 from control_core.profile import with_changes
 from control_core.retiming import DelayRetimer, RetimingParams
 from control_core.signals.scenarios import builtin_scenario
+from control_core.signals.trajectory import Trajectory, Zone
 from control_core.simulation import run_simulation
 from server.profiles import load_profile
 
@@ -73,3 +77,30 @@ def test_auto_finds_the_unmodelled_lag_on_the_paper_sinusoid(auto_run):
         assert estimate.total_latency_s == pytest.approx(truth, abs=0.02), axis
         assert estimate.unmodelled_lag_s == pytest.approx(setup.extra_lag_s, abs=0.02), axis
         assert compensated == pytest.approx(truth, abs=0.02), axis
+
+
+def test_the_mpc_models_the_retimed_drive_delay():
+    """On a couch that is exactly the controller's model but answers 0.08 s later than
+    modelled, `auto` re-models the drive delay inside the MPC, not only the predictor lead:
+    the residual vanishes. Moving the lead alone (a fixed 0.44 s) leaves far more."""
+    profile = noiseless(without_dead_zone_inverse(load_profile()))
+    duration_s = 60.0
+    t = TS * np.arange(round(duration_s / TS))
+    target = np.zeros((len(t), 3))
+    target[:, 1] = sinusoid(duration_s, amplitude_mm=5.0, offset_mm=0.0)
+    ones = np.ones(len(t), dtype=bool)
+    trajectory = Trajectory(
+        "sinusoid", TS, t, target, ones, ones, ("long",), (Zone("normal", 0.0, duration_s),)
+    )
+    setup = with_changes(
+        profile.simulation, "test", plant="linear", extra_lag_s=0.08, tracker_noise_mm=0.0
+    )
+    settled = t > 45.0  # the estimate needs 20 s of motion, then one sample per 3 s
+    rmse = {}
+    for latency in ("auto", 0.44):
+        tuning = with_changes(profile.tuning, "test", predictor="harmonic", latency_s=latency)
+        run = run_simulation(trajectory, profile, tuning, setup)
+        assert run.latency["long"][0] == pytest.approx(0.44)
+        rmse[latency] = float(np.sqrt(np.mean(run.error_mm[settled, 0] ** 2)))
+    assert rmse["auto"] < 0.02  # mm, against 5 mm of motion
+    assert rmse[0.44] > 10 * rmse["auto"]
