@@ -253,8 +253,8 @@ class AxisChain:
 
     def _use_drive_delay(self, drive_delay: int) -> None:
         """Model a drive delay d (samples): the controller plans with d commands pending,
-        it steers y(k+d+1 ...), and the total latency compensated (the predictor lead) is
-        the tracker delay plus d."""
+        it steers y(k+d+1 ...), and the total latency compensated (the predictor lead, and
+        the lead the reliability rule scores) is the tracker delay plus d."""
         self._delay = drive_delay
         controller = self._controllers.get(drive_delay)
         if controller is None:
@@ -262,6 +262,7 @@ class AxisChain:
         controller.reset()
         self._controller = controller
         self._latency_samples = self._tracker_delay + drive_delay
+        self._predictor.set_score_lead(self._latency_samples)
         self._leads = np.arange(
             self._latency_samples + 1, self._latency_samples + self._horizon + 1
         )

@@ -109,6 +109,28 @@ def test_non_finite_samples_count_as_gaps():
     assert scored.error_mm == pytest.approx(abs(slope) * lead * TS, rel=1e-9)
 
 
+def test_a_new_score_lead_keeps_the_error_and_scores_at_the_new_lead():
+    """Hold on a ramp errs by slope * lead * ts: after the change the running error moves
+    from the old lead's value to the new one's, never through a forecast made at the old
+    lead and scored as if at the new one."""
+    slope, old, new = 5.0, 18, 22
+    z = _ramp(1200, slope)
+    scored = ScoredPredictor(HoldPredictor(), old, TS, time_constant_s=0.2)
+    for zk in z[:600]:
+        scored.update(float(zk))
+    assert scored.error_mm == pytest.approx(slope * old * TS, rel=1e-9)
+    scored.set_score_lead(new)
+    errors = []
+    for zk in z[600:]:
+        scored.update(float(zk))
+        errors.append(scored.error_mm)
+    assert errors[:new] == pytest.approx([slope * old * TS] * new, rel=1e-9)  # kept, no score
+    assert min(errors) >= slope * old * TS * (1 - 1e-9)
+    assert errors[-1] == pytest.approx(slope * new * TS, rel=1e-9)
+    with pytest.raises(ValueError, match="score_lead"):
+        scored.set_score_lead(0)
+
+
 def test_error_forgets_with_the_time_constant():
     n, lead, tau = 2000, 3, 2.0
     truth = np.zeros(n + lead + 1)

@@ -5,6 +5,7 @@ import pytest
 from breathing_signals import sinusoid
 from variants import noiseless, without_dead_zone_inverse
 
+from control_core.chain import AxisChain
 from control_core.latency import LatencyEstimate
 from control_core.profile import with_changes
 from control_core.retiming import DelayRetimer, RetimingParams
@@ -104,3 +105,26 @@ def test_the_mpc_models_the_retimed_drive_delay():
         rmse[latency] = float(np.sqrt(np.mean(run.error_mm[settled, 0] ** 2)))
     assert rmse["auto"] < 0.02  # mm, against 5 mm of motion
     assert rmse[0.44] > 10 * rmse["auto"]
+
+
+class _Measured:
+    """Stands in for the chain's latency estimator: a confident estimate of a fixed delay."""
+
+    def __init__(self, drive_delay_s):
+        self.estimate = confident(drive_delay_s)
+
+    def update(self, *_):
+        pass
+
+
+def test_a_retimed_chain_predicts_scores_and_plans_with_the_new_delay():
+    profile = load_profile()
+    chain = AxisChain(profile, with_changes(profile.tuning, "test", latency_s="auto"), "long")
+    chain._latency = _Measured(0.14)
+    ticks = round(4 * 3.0 / TS) + 10  # four samples of retiming, 3 s each
+    for _ in range(ticks):
+        chain.step(0.0, None, enabled=False)
+    assert chain.delay_samples == 7
+    assert chain.latency_s == pytest.approx(0.30 + 0.14)
+    assert chain._predictor.score_lead == 22  # the reliability rule scores 0.44 s ahead
+    assert chain._controller.params.delay_samples == 7  # the MPC plans 7 commands pending

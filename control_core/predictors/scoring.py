@@ -64,6 +64,15 @@ class ScoredPredictor:
         self._mean_square_error = math.nan
         self._mean_square_motion = math.nan
 
+    def set_score_lead(self, score_lead: int) -> None:
+        """Track the error at ``score_lead`` (samples >= 1) from now on. The running
+        averages are kept; the forecasts in flight, made at the old lead, are not scored."""
+        if score_lead < 1:
+            raise ValueError(f"score_lead must be >= 1, got {score_lead}")
+        self.score_lead = score_lead
+        self._pending = [math.nan] * score_lead
+        self._slot = 0
+
     def reset(self) -> None:
         """Reset the predictor and its scores."""
         self.predictor.reset()
