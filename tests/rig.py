@@ -131,6 +131,7 @@ class EmulatorProcess:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(10)
+        self.proc.stdout.close()
 
 
 class Rig:
@@ -177,15 +178,26 @@ class Rig:
             self.request("POST", "/api/compensation", {"enabled": False, "rearm": True})
             time.sleep(0.1)
 
-    def wait_fault(self, code: str, timeout_s: float = 10.0) -> dict:
-        """Wait until ``code`` is latched; returns the status then."""
+    def poll_fault(self, code: str, timeout_s: float = 10.0) -> dict | None:
+        """The status once ``code`` is latched, or None if it did not latch in ``timeout_s``."""
         start = time.monotonic()
         while time.monotonic() - start < timeout_s:
             status = self.status()
             if code in [f["code"] for f in status["faults"]]:
                 return status
             time.sleep(0.05)
-        raise AssertionError(f"{code} never latched: {self.status()}")
+        return None
+
+    def wait_fault(self, code: str, timeout_s: float = 10.0) -> dict:
+        """Wait until ``code`` is latched; returns the status then."""
+        status = self.poll_fault(code, timeout_s)
+        if status is None:
+            raise AssertionError(f"{code} never latched: {self.status()}")
+        return status
+
+    def session_status(self, session_id: int) -> str:
+        """``recording``, ``clean`` or ``interrupted``."""
+        return self.request("GET", f"/api/sessions/{session_id}")["status"]
 
     def start_session(self, label: str) -> int:
         return self.request("POST", "/api/sessions", {"label": label})["id"]

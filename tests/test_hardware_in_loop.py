@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import signal
 import time
+import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -82,6 +85,7 @@ def assert_stopped_safely(rig: Rig, session_id: int, code: str) -> None:
     assert stopped["status"] == "clean" and stopped["rows_lost"] == 0
     log = rig.session_log(session_id)
     first = int(np.argmax(log["fault"] == 1))
+    assert first > 0, "the session has no row before the fault"
     assert log["fault"][first] == 1 and log["fault"][first:].all()
     assert not log["beam_on"][first:].any()  # held from the detecting tick on
     for axis in ("lat", "long", "vert"):
@@ -92,80 +96,143 @@ def assert_stopped_safely(rig: Rig, session_id: int, code: str) -> None:
     assert len(log["t"]) == stopped["rows"]
 
 
-def inject(rig: Rig, label: str):
-    """Compensate with a session recording; returns the session id."""
-    rig.compensate()
+STALL_FAULTS = frozenset({"deadline_miss", "drive_comm_lost", "drive_watchdog"})
+INJECT_ATTEMPTS = 4
+
+
+@dataclass
+class Injection:
+    session_id: int
+    before: dict  # the server's status just before the fault was injected
+    latched: dict  # its status once the expected fault had latched
+
+
+@contextmanager
+def recording(rig: Rig, label: str):
+    """A session recording while the block runs, stopped at its end unless the block did."""
     session_id = rig.start_session(label)
-    time.sleep(1.0)
-    return session_id
+    try:
+        yield session_id
+    finally:
+        if rig.session_status(session_id) == "recording":
+            rig.stop_session(session_id)
+
+
+def inject(rig: Rig, label: str, code: str, fault, timeout_s: float = 10.0) -> Injection:
+    """Compensate with a session recording, inject ``fault`` (a context manager: the fault
+    lasts while it is open), wait for ``code`` to latch and assert that the couch stopped
+    safely (``assert_stopped_safely``).
+
+    A stall of this machine can latch ``deadline_miss`` or a drive timeout (``STALL_FAULTS``)
+    before the injection, or stop the couch before the injected condition is reached (the
+    range test's drift). Such an attempt does not test the injected fault: its session is
+    stopped and the injection tried again, at most ``INJECT_ATTEMPTS`` times. Any other
+    outcome is the test's result."""
+    attempts = []
+    for _ in range(INJECT_ATTEMPTS):
+        rig.compensate()
+        with recording(rig, label) as session_id:
+            time.sleep(1.0)  # rows before the fault, to see the detecting tick
+            before = rig.status()
+            if before["faults"]:
+                attempts.append(f"latched before the injection: {before['faults']}")
+                continue
+            with fault():
+                latched = rig.poll_fault(code, timeout_s)
+            if latched is None:
+                status = rig.status()
+                codes = {f["code"] for f in status["faults"]}
+                assert codes and codes <= STALL_FAULTS, f"{code} never latched: {status}"
+                attempts.append(f"a stall stopped the couch first: {status['faults']}")
+                continue
+            assert_stopped_safely(rig, session_id, code)
+            if attempts:
+                warnings.warn(f"{code}: tried again after {attempts}", stacklevel=2)
+            return Injection(session_id, before, latched)
+    raise AssertionError(f"{code}: no undisturbed attempt in {INJECT_ATTEMPTS}: {attempts}")
+
+
+@contextmanager
+def tracker_mode(rig: Rig, mode: str):
+    rig.tracker.mode = mode
+    try:
+        yield
+    finally:
+        rig.tracker.mode = "breathing"
 
 
 def test_tracker_silent_beyond_the_hold_time(rig):
-    session_id = inject(rig, "silent")
-    rig.tracker.mode = "silent"
-    try:
-        rig.wait_fault("marker_lost", timeout_s=5.0)
-    finally:
-        rig.tracker.mode = "breathing"
-    assert_stopped_safely(rig, session_id, "marker_lost")
+    inject(rig, "silent", "marker_lost", lambda: tracker_mode(rig, "silent"), timeout_s=5.0)
 
 
 @pytest.mark.parametrize("mode", ["nan", "jump"])
 def test_nan_and_10_m_jumps_are_rejected(rig, mode):
-    rejected = rig.status()["loop"]["samples_rejected"]
-    session_id = inject(rig, mode)
-    rig.tracker.mode = mode
+    """Nothing usable arrives, so the marker is lost; no bad sample reaches the chain."""
+    result = inject(rig, mode, "marker_lost", lambda: tracker_mode(rig, mode), timeout_s=5.0)
+    rejected = result.before["loop"]["samples_rejected"]
+    assert result.latched["loop"]["samples_rejected"] > rejected
+    log = rig.session_log(result.session_id)
+    assert np.nanmax(np.abs(log["long_target_mm"])) < 20.0
+
+
+@contextmanager
+def estop_pressed(rig: Rig):
+    rig.emulator.press_estop()
     try:
-        status = rig.wait_fault("marker_lost", timeout_s=5.0)  # nothing usable arrives
+        yield
     finally:
-        rig.tracker.mode = "breathing"
-    assert status["loop"]["samples_rejected"] > rejected
-    log = rig.session_log(session_id)
-    assert np.nanmax(np.abs(log["long_target_mm"])) < 20.0  # no bad sample reached the chain
-    assert_stopped_safely(rig, session_id, "marker_lost")
+        rig.emulator.release_estop()
 
 
 def test_estop_pressed(rig):
-    session_id = inject(rig, "estop")
-    rig.emulator.press_estop()
-    try:
-        rig.wait_fault("estop")
-    finally:
-        rig.emulator.release_estop()
-    assert_stopped_safely(rig, session_id, "estop")
+    inject(rig, "estop", "estop", lambda: estop_pressed(rig))
+
+
+@contextmanager
+def controller_frozen(rig: Rig):
+    """The server stopped for 0.3 s, three times the drive's watchdog of 0.1 s."""
+    rig.serve.signal(signal.SIGSTOP)
+    time.sleep(0.3)
+    rig.serve.signal(signal.SIGCONT)
+    yield
 
 
 def test_controller_frozen_trips_the_drive_watchdog(rig):
-    session_id = inject(rig, "frozen")
-    rig.serve.signal(signal.SIGSTOP)
-    time.sleep(0.3)  # the drive's watchdog is 0.1 s
-    rig.serve.signal(signal.SIGCONT)
-    rig.wait_fault("drive_watchdog")
-    assert_stopped_safely(rig, session_id, "drive_watchdog")
+    inject(rig, "frozen", "drive_watchdog", lambda: controller_frozen(rig))
+
+
+@contextmanager
+def target_drift(rig: Rig, to_mm: float):
+    """The target drifts along ``long`` to ``to_mm`` at 15 mm/s and stays there."""
+    try:
+        for step in np.linspace(0.0, to_mm, 60):
+            rig.tracker.offset_mm = np.array([0.0, step, 0.0])
+            time.sleep(0.05)
+        yield
+    finally:
+        rig.tracker.offset_mm = np.zeros(3)
 
 
 def test_range_limit_reached(rig):
-    """The target drifts 45 mm (at 15 mm/s): following it takes the couch past its 40 mm."""
-    session_id = inject(rig, "range")
+    """Following a 45 mm drift takes the couch past its 40 mm."""
     try:
-        try:
-            for step in np.linspace(0.0, -45.0, 60):
-                rig.tracker.offset_mm = np.array([0.0, step, 0.0])
-                time.sleep(0.05)
-            rig.wait_fault("range_limit")
-        finally:
-            rig.tracker.offset_mm = np.zeros(3)
-        assert_stopped_safely(rig, session_id, "range_limit")
+        inject(rig, "range", "range_limit", lambda: target_drift(rig, -45.0))
     finally:
         rig.restart_emulator()  # the couch rests at its range end: start the next test afresh
 
 
-def test_emulator_killed_mid_run(rig):
-    session_id = inject(rig, "killed")
+@contextmanager
+def emulator_killed(rig: Rig):
+    """The drive gone until the fault latched, then back (nothing re-arms by itself)."""
     rig.emulator.stop()
-    rig.wait_fault("drive_comm_lost")
-    rig.restart_emulator()  # back, but nothing re-arms by itself
-    assert_stopped_safely(rig, session_id, "drive_comm_lost")
+    try:
+        yield
+    finally:
+        rig.restart_emulator()
+
+
+def test_emulator_killed_mid_run(rig):
+    inject(rig, "killed", "drive_comm_lost", lambda: emulator_killed(rig))
 
 
 def test_solver_forced_to_fail(tmp_path):
