@@ -34,14 +34,20 @@ def clean_window(rig: Rig) -> tuple[float, float]:
     ``MEASURE_S`` in which no fault latched. This machine stalls whole processes for tens of
     ms now and then (bench/wakeup_probe.py); a stall of 3 ticks latches ``deadline_miss``,
     which stops the couch as it should. Such a window is not a measure of the tracking, so
-    it is retried (at most ``ATTEMPTS`` times) after a re-arm."""
-    for _ in range(ATTEMPTS):
+    it is given up as soon as a fault latches and tried again after a re-arm, for at most
+    ``ATTEMPTS`` full windows' time."""
+    window_s = LEARN_S + MEASURE_S
+    give_up = time.monotonic() + ATTEMPTS * window_s
+    faults = []
+    while time.monotonic() < give_up:
         rig.compensate()
         t0 = rig.emulator.time_s() + LEARN_S
-        time.sleep(LEARN_S + MEASURE_S)
-        if not rig.status()["faults"] and rig.status()["compensating"]:
+        end = time.monotonic() + window_s
+        while time.monotonic() < end and not (faults := rig.status()["faults"]):
+            time.sleep(0.25)
+        if not faults and rig.status()["compensating"]:
             return t0, t0 + MEASURE_S
-    raise AssertionError(f"no window without a fault in {ATTEMPTS} tries: {rig.status()}")
+    raise AssertionError(f"no {window_s:.0f} s window without a fault: {rig.status()}")
 
 
 def test_compensates_the_emulated_couch_from_the_stream(rig):
