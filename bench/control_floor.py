@@ -7,7 +7,9 @@ reliability rule's learning at the start, the blend into compensation and the st
 the marker is lost for longer than ``model.marker_hold_s``: the part of the corpus goal
 (residual <= 0.4 x uncompensated) that no predictor can win back. Columns: the residual
 RMSE of the whole run and of the part after its first 20 s (learning, engaging and
-settling), both over the whole run's uncompensated RMSE, worst axis.
+settling), both over the whole run's uncompensated RMSE, worst axis. Then paper-sinusoid
+per normal zone, the same perfect prediction beside a lower bound that holds for any
+prediction and controller in the zones that start with the couch at rest.
 Run: .venv/bin/python bench/control_floor.py [--seeds 0 1]
 """
 
@@ -17,11 +19,13 @@ import argparse
 
 import numpy as np
 
+from control_core.chain import timing
 from control_core.predictors import PredictorBank
 from control_core.profile import AXES
 from control_core.signals.breathing import CORPUS
 from control_core.signals.scenarios import builtin_scenario
-from control_core.simulation import run_metrics, run_simulation
+from control_core.signals.trajectory import Zone
+from control_core.simulation import SimulationRun, run_metrics, run_simulation, zone_metrics
 from server.profiles import load_profile
 
 SETTLED_S = 20.0
@@ -60,21 +64,83 @@ class TrueFuture:
         return self._updates > 0
 
 
-def floor_ratios(trace: str, seed: int) -> tuple[float, float]:
-    """Worst-axis residual RMSE of the whole run and of the part after SETTLED_S, each over
-    the whole run's uncompensated RMSE."""
+def perfect_run(trace: str, seed: int) -> SimulationRun:
+    """``trace`` in closed loop as in ``bench/closed_loop.py``, each axis predicted by
+    :class:`TrueFuture`."""
     profile = load_profile()
     trajectory = builtin_scenario(trace, profile.ts_s, seed=seed)
     delay = profile.samples(profile.simulation.tracker_delay_s)
     truths = [trajectory.target_mm[:, AXES.index(a)] for a in trajectory.moving_axes]
     bank = PredictorBank(tuple(TrueFuture(truth, delay) for truth in truths))
-    run = run_simulation(trajectory, profile, profile.tuning, profile.simulation, seed, bank)
+    return run_simulation(trajectory, profile, profile.tuning, profile.simulation, seed, bank)
+
+
+def floor_ratios(trace: str, seed: int) -> tuple[float, float]:
+    """Worst-axis residual RMSE of the whole run and of the part after SETTLED_S, each over
+    the whole run's uncompensated RMSE."""
+    run = perfect_run(trace, seed)
     whole = run_metrics(run)
-    settled = run_metrics(run, trajectory.t_s >= SETTLED_S)
+    settled = run_metrics(run, run.trajectory.t_s >= SETTLED_S)
     return tuple(
         max(m[a]["rmse_mm"] / whole[a]["uncompensated_rmse_mm"] for a in m)
         for m in (whole, settled)
     )
+
+
+def reach_mm(after_s: np.ndarray, v_max_mm_s: float, tau_s: float) -> np.ndarray:
+    """Farthest a couch at rest can travel in ``after_s`` (s) once it may move: at full
+    speed ``v_max_mm_s`` through its first-order velocity lag ``tau_s`` (mm)."""
+    s = np.maximum(after_s, 0.0)
+    return v_max_mm_s * (s - tau_s * (1.0 - np.exp(-s / tau_s)))
+
+
+def bound_mm(run: SimulationRun, axis: int, zone: Zone, move_s: float, profile) -> float:
+    """A lower bound on the residual RMSE (mm) over ``zone`` for any prediction and any
+    controller, when the couch rests where it was at the zone's start and cannot move
+    before ``move_s`` (s): from then on it closes the gap at most as fast as full speed
+    through its velocity lag allows (the torque limits would only slow it more)."""
+    t = run.trajectory.t_s
+    inside = (t >= zone.t0_s) & (t < zone.t1_s)
+    start = int(np.argmax(inside))
+    gap = np.abs(run.target_mm[inside, axis] + run.couch_mm[max(start - 1, 0), axis])
+    reach = reach_mm(
+        t[inside] - move_s, profile.interface.max_velocity_mm_s, profile.plant.time_constant_s
+    )
+    return float(np.sqrt(np.mean(np.maximum(gap - reach, 0.0) ** 2)))
+
+
+def sinusoid_floor() -> None:
+    """paper-sinusoid per normal zone: the residual with a perfect prediction, and the
+    bound of :func:`bound_mm` where the zone starts with the couch at rest. In normal-1 the
+    couch cannot move before a first forecast has been checked against a sample (first
+    sample + the compensated lead) and the command has passed the drive (+ the simulated
+    drive delay and extra lag); in normal-3 compensation is switched on with the couch
+    where it stopped in the ``off`` zone, and it cannot move before the drive delay."""
+    profile = load_profile()
+    run = perfect_run("paper-sinusoid", 0)
+    sim = profile.simulation
+    drive_s = sim.drive_delay_s + sim.extra_lag_s
+    checked_s = sim.tracker_delay_s + sum(timing(profile, profile.tuning)) * profile.ts_s
+    zones = {z.name: z for z in run.trajectory.zones}
+    print("\npaper-sinusoid (seed 0), RMSE over the zone (mm): a perfect prediction, and the")
+    print("lower bound for any chain where the zone starts with the couch at rest")
+    print("| zone | axis | perfect prediction | couch at rest until (s into the zone) | bound |")
+    print("| --- | --- | --- | --- | --- |")
+    for zone in zone_metrics(run):
+        if not zone["name"].startswith("normal"):
+            continue
+        z = zones[zone["name"]]
+        start = int(np.argmax(run.trajectory.t_s >= z.t0_s))
+        at_rest = start == 0 or not run.compensating[start - 1]
+        move_s = checked_s + drive_s if start == 0 else z.t0_s + drive_s
+        for i, axis in enumerate(run.axes):
+            perfect = zone["axes"][axis]["rmse_mm"]
+            if at_rest:
+                bound = bound_mm(run, i, z, move_s, profile)
+                cells = f"{move_s - z.t0_s:.2f} | {bound:.3f}"
+            else:
+                cells = "compensating already | —"
+            print(f"| {z.name} | {axis} | {perfect:.3f} | {cells} |")
 
 
 def main() -> None:
@@ -94,6 +160,7 @@ def main() -> None:
         f"\nmedian {np.median(whole):.3f} (whole), {np.median(settled):.3f} (after "
         f"{SETTLED_S:.0f} s); worst {whole.max():.3f}, {settled.max():.3f}"
     )
+    sinusoid_floor()
 
 
 if __name__ == "__main__":
