@@ -21,10 +21,9 @@ import numpy as np
 
 from control_core.chain import timing
 from control_core.predictors import PredictorBank
-from control_core.profile import AXES
+from control_core.profile import AXES, Profile
 from control_core.signals.breathing import CORPUS
 from control_core.signals.scenarios import builtin_scenario
-from control_core.signals.trajectory import Zone
 from control_core.simulation import SimulationRun, run_metrics, run_simulation, zone_metrics
 from server.profiles import load_profile
 
@@ -94,17 +93,19 @@ def reach_mm(after_s: np.ndarray, v_max_mm_s: float, tau_s: float) -> np.ndarray
     return v_max_mm_s * (s - tau_s * (1.0 - np.exp(-s / tau_s)))
 
 
-def bound_mm(run: SimulationRun, axis: int, zone: Zone, move_s: float, profile) -> float:
-    """A lower bound on the residual RMSE (mm) over ``zone`` for any prediction and any
-    controller, when the couch rests where it was at the zone's start and cannot move
-    before ``move_s`` (s): from then on it closes the gap at most as fast as full speed
-    through its velocity lag allows (the torque limits would only slow it more)."""
-    t = run.trajectory.t_s
-    inside = (t >= zone.t0_s) & (t < zone.t1_s)
+def bound_mm(
+    run: SimulationRun, axis: int, inside: np.ndarray, move_s: float, profile: Profile
+) -> float:
+    """A lower bound on the residual RMSE (mm) over the ticks ``inside`` a zone for any
+    prediction and any controller, when the couch rests where it was at the zone's start and
+    cannot move before ``move_s`` (s): from then on it closes the gap at most as fast as full
+    speed through its velocity lag allows (the torque limits would only slow it more)."""
     start = int(np.argmax(inside))
     gap = np.abs(run.target_mm[inside, axis] + run.couch_mm[max(start - 1, 0), axis])
     reach = reach_mm(
-        t[inside] - move_s, profile.interface.max_velocity_mm_s, profile.plant.time_constant_s
+        run.trajectory.t_s[inside] - move_s,
+        profile.interface.max_velocity_mm_s,
+        profile.plant.time_constant_s,
     )
     return float(np.sqrt(np.mean(np.maximum(gap - reach, 0.0) ** 2)))
 
@@ -121,7 +122,7 @@ def sinusoid_floor() -> None:
     sim = profile.simulation
     drive_s = sim.drive_delay_s + sim.extra_lag_s
     checked_s = sim.tracker_delay_s + sum(timing(profile, profile.tuning)) * profile.ts_s
-    zones = {z.name: z for z in run.trajectory.zones}
+    t = run.trajectory.t_s
     print("\npaper-sinusoid (seed 0), RMSE over the zone (mm): a perfect prediction, and the")
     print("lower bound for any chain where the zone starts with the couch at rest")
     print("| zone | axis | perfect prediction | couch at rest until (s into the zone) | bound |")
@@ -129,18 +130,18 @@ def sinusoid_floor() -> None:
     for zone in zone_metrics(run):
         if not zone["name"].startswith("normal"):
             continue
-        z = zones[zone["name"]]
-        start = int(np.argmax(run.trajectory.t_s >= z.t0_s))
+        inside = (t >= zone["t0"]) & (t < zone["t1"])
+        start = int(np.argmax(inside))
         at_rest = start == 0 or not run.compensating[start - 1]
-        move_s = checked_s + drive_s if start == 0 else z.t0_s + drive_s
+        move_s = checked_s + drive_s if start == 0 else zone["t0"] + drive_s
         for i, axis in enumerate(run.axes):
             perfect = zone["axes"][axis]["rmse_mm"]
             if at_rest:
-                bound = bound_mm(run, i, z, move_s, profile)
-                cells = f"{move_s - z.t0_s:.2f} | {bound:.3f}"
+                bound = bound_mm(run, i, inside, move_s, profile)
+                cells = f"{move_s - zone['t0']:.2f} | {bound:.3f}"
             else:
                 cells = "compensating already | —"
-            print(f"| {z.name} | {axis} | {perfect:.3f} | {cells} |")
+            print(f"| {zone['name']} | {axis} | {perfect:.3f} | {cells} |")
 
 
 def main() -> None:

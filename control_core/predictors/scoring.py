@@ -46,20 +46,17 @@ class ScoredPredictor:
         time_constant_s: float = 10.0,
         settle_s: float = 0.5,
     ) -> None:
-        if score_lead < 1:
-            raise ValueError(f"score_lead must be >= 1, got {score_lead}")
+        self.set_score_lead(score_lead)
         if not (ts_s > 0 and time_constant_s > 0):
             raise ValueError(f"ts_s and time_constant_s must be > 0, got {ts_s}, {time_constant_s}")
         self.predictor = predictor
-        self.score_lead = score_lead
         self._alpha = min(1.0, ts_s / time_constant_s)
         self._settle = max(0, round(settle_s / ts_s))
         self.reset_scores()
 
     def reset_scores(self) -> None:
-        """Forget the running error and motion."""
-        self._pending = [math.nan] * self.score_lead  # forecasts for the coming ticks
-        self._slot = 0
+        """Forget the running error and motion, and the forecasts in flight."""
+        self._drop_in_flight()
         self._age = 0  # ticks since the predictor became ready
         self._mean_square_error = math.nan
         self._mean_square_motion = math.nan
@@ -70,7 +67,11 @@ class ScoredPredictor:
         if score_lead < 1:
             raise ValueError(f"score_lead must be >= 1, got {score_lead}")
         self.score_lead = score_lead
-        self._pending = [math.nan] * score_lead
+        self._drop_in_flight()
+
+    def _drop_in_flight(self) -> None:
+        """Forget the forecasts made for the coming ``score_lead`` ticks."""
+        self._pending = [math.nan] * self.score_lead  # forecasts for the coming ticks
         self._slot = 0
 
     def reset(self) -> None:
