@@ -52,10 +52,10 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from bisect import bisect_right
 
 import numpy as np
 
+from control_core.piecewise import PiecewiseLinear
 from control_core.profile import AXES, PLANT_MODELS, Profile, ProfileError
 
 
@@ -207,24 +207,11 @@ class NonlinearCouch(_VelocityLag):
     def __init__(self, profile: Profile, axis: str, rng: np.random.Generator) -> None:
         super().__init__(profile, axis, rng)
         plant = profile.plant
-        self._lut_v = plant.lut_v
-        self._lut_mm_s = tuple(plant.gain * m for m in plant.lut_mm_s)
-        self._lut_slope = tuple(
-            (m1 - m0) / (v1 - v0)
-            for v0, v1, m0, m1 in zip(
-                self._lut_v, self._lut_v[1:], self._lut_mm_s, self._lut_mm_s[1:], strict=False
-            )
-        )
+        self._speed = PiecewiseLinear(plant.lut_v, [plant.gain * m for m in plant.lut_mm_s])
 
     def _advance(self, u: float) -> float:
         x = self._dead_zone(u)
-        a = abs(x)
-        i = bisect_right(self._lut_v, a)
-        if i < len(self._lut_v):
-            speed = self._lut_mm_s[i - 1] + self._lut_slope[i - 1] * (a - self._lut_v[i - 1])
-        else:
-            speed = self._lut_mm_s[-1]
-        return self._lag(math.copysign(speed, x))
+        return self._lag(math.copysign(self._speed(abs(x)), x))
 
 
 class FrictionCouch(_VelocityLag):
