@@ -180,7 +180,8 @@ def test_any_valid_file_resamples_like_numpy_interp(gaps, start, seed):
     x = np.random.default_rng(seed).normal(0, 5, t.size)
     traj = parse_trajectory_csv(_csv(t, {"long": x}), SRC, TS)
     t0 = t - t[0]
-    assert traj.t_s[-1] <= t0[-1] + 1e-6 < traj.t_s[-1] + TS
+    assert traj.t_s[-1] <= t0[-1] + 1e-6  # the grid ends at the last sample or before it,
+    assert t0[-1] < traj.t_s[-1] + TS  # less than one grid step before it
     np.testing.assert_allclose(
         traj.target_mm[:, 1], np.interp(traj.t_s, t0, np.round(x, 6)), atol=1e-6
     )
