@@ -225,7 +225,7 @@ class AxisChain:
         self._make_controller = lambda d: make_controller(
             with_drive_delay(profile, d), tuning, axis, self._model
         )
-        self._compensator = DeadZoneInverse(profile.compensator)
+        self._compensator = DeadZoneInverse(profile.compensator, self._model_gain)
         self._interface = profile.interface
         self._range = profile.axes[axis].range_mm
         self._torque = profile.torque

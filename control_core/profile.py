@@ -100,13 +100,24 @@ class Plant(_Frozen):
         lo, hi = self.dead_zone_v
         if not lo < 0 < hi:
             raise ValueError("dead_zone_v must be [negative, positive]")
-        if len(self.lut_v) != len(self.lut_mm_s) or len(self.lut_v) < 2:
-            raise ValueError("lut_v and lut_mm_s need the same length, at least 2")
-        if any(b <= a for a, b in zip(self.lut_v, self.lut_v[1:], strict=False)):
-            raise ValueError("lut_v must be strictly increasing")
-        if self.lut_v[0] != 0 or self.lut_mm_s[0] != 0:
-            raise ValueError("the look-up table must start at (0 V, 0 mm/s)")
+        _check_curve("lut_v", self.lut_v, "lut_mm_s", self.lut_mm_s, invertible=False)
         return self
+
+
+def _check_curve(
+    v_name: str, volts: tuple, mm_s_name: str, speeds: tuple, *, invertible: bool
+) -> None:
+    """Raise ValueError naming the fields unless (volts, speeds) is a velocity curve: the same
+    length >= 2, from (0 V, 0 mm/s), volts strictly increasing (and speeds too if it must
+    have an inverse)."""
+    if len(volts) != len(speeds) or len(volts) < 2:
+        raise ValueError(f"{v_name} and {mm_s_name} need the same length, at least 2")
+    if any(b <= a for a, b in zip(volts, volts[1:], strict=False)):
+        raise ValueError(f"{v_name} must be strictly increasing")
+    if invertible and any(b <= a for a, b in zip(speeds, speeds[1:], strict=False)):
+        raise ValueError(f"{mm_s_name} must be strictly increasing (the curve is inverted)")
+    if volts[0] != 0 or speeds[0] != 0:
+        raise ValueError(f"{v_name}, {mm_s_name} must start at (0 V, 0 mm/s)")
 
 
 class Simulation(_Frozen):
@@ -141,13 +152,34 @@ class Torque(_Frozen):
 
 
 class Compensator(_Frozen):
-    """Dead-zone inverse, paper section 2.6."""
+    """Dead-zone inverse, paper section 2.6.
+
+    ``velocity_curve_v`` / ``velocity_curve_mm_s``: the couch's measured steady velocity
+    (mm/s, either direction) for a request that many volts beyond the dead-zone edge (step
+    tests, paper 2.3.6). When given, the gains beyond the edges follow it instead of the
+    constant ``f_pos``, ``f_neg`` (the paper's "functions of the PSS velocity"); empty: the
+    constant gains.
+    """
 
     small_offset_v: float = Field(ge=0, le=0.5)
     pos_offset_v: float = Field(ge=0)
     neg_offset_v: float = Field(ge=0)
     f_pos: float = Field(gt=0)
     f_neg: float = Field(gt=0)
+    velocity_curve_v: tuple[float, ...] = ()
+    velocity_curve_mm_s: tuple[float, ...] = ()
+
+    @model_validator(mode="after")
+    def _check(self) -> Compensator:
+        if self.velocity_curve_v or self.velocity_curve_mm_s:
+            _check_curve(
+                "velocity_curve_v",
+                self.velocity_curve_v,
+                "velocity_curve_mm_s",
+                self.velocity_curve_mm_s,
+                invertible=True,
+            )
+        return self
 
 
 class Observer(_Frozen):
@@ -314,6 +346,12 @@ class Profile(_Frozen):
             raise ValueError("compensator: f_pos * v_max + pos_offset_v exceeds the interface")
         if c.f_neg * -i.rel_min + c.neg_offset_v > -i.rel_min + 1e-9:
             raise ValueError("compensator: f_neg * |v_min| + neg_offset_v exceeds the interface")
+        top_mm_s = self.model.gain_mm_s_per_v * i.rel_max
+        if c.velocity_curve_mm_s and c.velocity_curve_mm_s[-1] < top_mm_s - 1e-9:
+            raise ValueError(
+                f"compensator.velocity_curve_mm_s ends at {c.velocity_curve_mm_s[-1]} mm/s, "
+                f"below the model's top speed {top_mm_s:g} mm/s (model.gain_mm_s_per_v * v_max)"
+            )
         return self
 
     def samples(self, seconds: float) -> int:

@@ -72,6 +72,14 @@ def add_simulate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR", help="write log.csv, result.json and PNG plots here")
 
 
+def compensated_latency_s(run: SimulationRun, tuning: Tuning) -> float:
+    """The latency the run compensated (s): the fixed ``latency_s``, or with ``"auto"`` the
+    mean over the moving axes of what each compensated at the end (``latency.axes``)."""
+    if tuning.latency_s != "auto":
+        return float(tuning.latency_s)
+    return float(np.mean([compensated for compensated, _ in run.latency.values()]))
+
+
 def simulation_result(run: SimulationRun, profile: Profile, tuning: Tuning, wall_s: float) -> dict:
     """The contract's ``simulate --json`` object, plus gating and set-up extensions."""
     duration = run.trajectory.duration_s
@@ -82,7 +90,7 @@ def simulation_result(run: SimulationRun, profile: Profile, tuning: Tuning, wall
         "plant": setup.plant,
         "predictor": tuning.predictor,
         "controller": tuning.controller,
-        "latency_s": tuning.latency_s,
+        "latency_s": compensated_latency_s(run, tuning),
         "duration_s": duration,
         "wall_s": wall_s,
         "realtime_factor": duration / wall_s if wall_s > 0 else float("inf"),
@@ -120,16 +128,13 @@ _COLUMNS = (
 )
 
 
-def _seconds(value: float | str) -> str:
-    return value if isinstance(value, str) else f"{value:.2f} s"
-
-
 def format_table(result: dict) -> str:
     """A readable report: the run's settings, per-zone and whole-run metrics, gating."""
     head = (
         f"{result['scenario']} | profile {result['profile']} | plant {result['plant']} | "
         f"predictor {result['predictor']} | controller {result['controller']} | "
-        f"latency {_seconds(result['latency_s'])} (simulated {result['simulated_latency_s']:.2f} s)"
+        f"latency {result['latency']['mode']} {result['latency_s']:.2f} s "
+        f"(simulated {result['simulated_latency_s']:.2f} s)"
     )
     lines = [
         head,

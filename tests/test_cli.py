@@ -49,6 +49,25 @@ def test_json_has_the_contract_keys():
     assert result["compensating_fraction"] == pytest.approx(1.0 - sum(held.values()), abs=0.01)
 
 
+@pytest.mark.parametrize("setting", ["0.4", "auto"])
+def test_json_latency_is_the_compensated_seconds(setting):
+    proc = couchtrack(
+        "simulate", "--scenario", "paper-sinusoid", "--duration", "20", "--latency", setting,
+        "--json",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    compensated = [axis["compensated_s"] for axis in result["latency"]["axes"].values()]
+    assert isinstance(result["latency_s"], float)
+    if setting == "auto":
+        assert result["latency"]["mode"] == "auto"
+        assert result["latency_s"] == pytest.approx(sum(compensated) / len(compensated))
+        assert 0.3 <= result["latency_s"] <= 0.6
+    else:
+        assert result["latency"]["mode"] == "fixed"
+        assert result["latency_s"] == 0.4 == pytest.approx(compensated[0])
+
+
 def test_table_is_readable(tmp_path):
     proc = couchtrack("simulate", "--scenario", "paper-sinusoid", "--duration", "10")
     assert proc.returncode == 0, proc.stderr

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from control_core.compensator import DeadZoneInverse
 from server.profiles import load_profile
 from tests.rig import Rig
 from tests.serve_process import REPO
@@ -64,20 +65,18 @@ def test_compensates_the_emulated_couch_from_the_stream(rig):
 
 
 RAMP_V = PROFILE.interface.max_acceleration_mm_s2 * PROFILE.ts_s / PROFILE.model.gain_mm_s_per_v
-LOG_ROUNDING_V = 1e-3  # 4-decimal drive voltages mapped back through f_pos, f_neg ~0.3
+LOG_ROUNDING_V = 1e-3  # 4-decimal drive voltages mapped back through the compensator
+
+
+COMPENSATOR = DeadZoneInverse(PROFILE.compensator, PROFILE.model.gain_mm_s_per_v)
 
 
 def commanded_v(drive_v: np.ndarray) -> np.ndarray:
     """The linear-domain command after the interlocks (V) that the dead-zone inverse turned
     into the logged drive voltages ``drive_v`` (within ``small_offset_v`` where the request
     is zero motion). The log's ``u_v`` is the controller's output before the interlocks."""
-    c = PROFILE.compensator
     rel = drive_v - PROFILE.interface.v_zero
-    return np.where(
-        rel > 0,
-        (rel - c.pos_offset_v) / c.f_pos,
-        np.where(rel < 0, (rel + c.neg_offset_v) / c.f_neg, 0.0),
-    )
+    return np.array([COMPENSATOR.command_of(float(r)) for r in rel])
 
 
 def assert_stopped_safely(rig: Rig, session_id: int, code: str) -> None:

@@ -160,7 +160,7 @@ def closed_loop(profile, delay_s, duration_s=30.0, moving=True, drive_on=True, s
     reference = -target
     feed_forward = np.gradient(reference, TS) / profile.model.gain_mm_s_per_v
     couch = make_couch_model("nonlinear", profile, "long", rng)
-    compensator = DeadZoneInverse(profile.compensator)
+    compensator = DeadZoneInverse(profile.compensator, profile.model.gain_mm_s_per_v)
     estimator = make_estimator(profile)
     in_flight = deque([profile.interface.v_zero] * round(delay_s / TS))
     y = couch.read()

@@ -65,7 +65,11 @@ def test_auto_is_scored_at_the_evaluated_lead_unless_the_profile_says_otherwise(
     def lead_of(p):
         return score_lead(params_from_profile(AutoParams, p, "auto"), p)
 
-    assert lead_of(profile) == 28  # the closed loop's: latency 0.36 s + horizon 0.2 s
+    assert lead_of(profile) == 32  # the closed loop's: latency "auto" (0.44 s) + horizon 0.2 s
+    fixed = profile.model_copy(
+        update={"tuning": profile.tuning.model_copy(update={"latency_s": 0.36})}
+    )
+    assert lead_of(fixed) == 28  # latency 0.36 s + horizon 0.2 s
     assert lead_of(auto_scored_at(profile, 0.44)) == 22
     assert lead_of(auto_scored_at(profile, 5.0)) == 100  # AutoParams' longest, 2 s
     own = profile.model_copy(update={"predictors": {"auto": {"score_lead_s": 0.3}}})

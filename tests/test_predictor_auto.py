@@ -322,8 +322,11 @@ def test_build_from_profile_scores_at_the_end_of_the_reference():
     auto = make_predictor("auto", _with({"candidates": ["none", "harmonic"]}))
     assert isinstance(auto, AutoPredictor)
     assert list(auto.errors) == ["none", "harmonic"]
-    end = PROFILE.tuning.latency_s + PROFILE.tuning.horizon_s  # 0.36 + 0.2 s
-    assert score_lead(auto.params, PROFILE) == round(end / PROFILE.ts_s) == 28
+    fixed = PROFILE.model_copy(
+        update={"tuning": PROFILE.tuning.model_copy(update={"latency_s": 0.36})}
+    )
+    end = fixed.tuning.latency_s + fixed.tuning.horizon_s  # 0.36 + 0.2 s
+    assert score_lead(auto.params, fixed) == round(end / PROFILE.ts_s) == 28
 
 
 def test_score_lead_override_and_online_latency():

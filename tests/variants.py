@@ -13,6 +13,8 @@ def without_dead_zone_inverse(profile: Profile) -> Profile:
         neg_offset_v=0.0,
         f_pos=1.0,
         f_neg=1.0,
+        velocity_curve_v=(),
+        velocity_curve_mm_s=(),
     )
     return with_changes(profile, "test", compensator=comp.model_dump())
 
