@@ -110,7 +110,9 @@ def latency() -> None:
         "RMSE per normal zone (mm) |"
     )
     print("| --- | --- | --- | --- | --- |")
-    for setting in (load_profile().tuning.latency_s, "auto"):
+    model = load_profile().model
+    fixed = round(model.tracker_delay_s + model.drive_delay_s, 6)  # the modelled 0.36 s
+    for setting in (fixed, "auto"):
         run = simulate("paper-sinusoid", 0, predictor="auto", latency_s=setting)
         zones = [z for z in zone_metrics(run) if z["name"].startswith("normal")]
         for axis, (compensated, estimate) in run.latency.items():

@@ -22,7 +22,7 @@ from server.profiles import load_profile
 CONTROLLERS = ("none", "pid", "pid-ff", "smith-pid", "mpc")
 DIRECT_SOURCE = {"tracker_delay_s": 0.0, "latency_s": 0.06}
 SOURCES = {
-    "paper-sinusoid": ("video", {}),
+    "paper-sinusoid": ("video", {"latency_s": 0.36}),  # the paper's H_L
     "paper-bilinear": ("file", DIRECT_SOURCE),
     "paper-sensor-3d": ("sensor", DIRECT_SOURCE),
 }
@@ -52,7 +52,7 @@ def main() -> None:
         setup = profile.simulation
         if "tracker_delay_s" in changes:
             setup = with_changes(setup, "bench", tracker_delay_s=changes["tracker_delay_s"])
-        latency = changes.get("latency_s", profile.tuning.latency_s)
+        latency = changes["latency_s"]
         for controller in CONTROLLERS:
             tuning = with_changes(
                 profile.tuning,
