@@ -20,7 +20,7 @@ import numpy as np
 
 from control_core.chain import ENGAGE_S
 from control_core.predictors.auto import with_auto_params
-from control_core.profile import with_changes
+from control_core.profile import Profile, with_changes
 from control_core.signals.breathing import CORPUS
 from control_core.signals.scenarios import builtin_scenario
 from control_core.simulation import SimulationRun, run_metrics, run_simulation, zone_metrics
@@ -28,14 +28,26 @@ from server.profiles import load_profile
 
 
 def simulate(
-    trace: str, seed: int, candidates: list[str] | None = None, **tuning_changes
+    trace: str,
+    seed: int,
+    candidates: list[str] | None = None,
+    profile: Profile | None = None,
+    **tuning_changes,
 ) -> SimulationRun:
-    profile = load_profile()
+    """One closed-loop run of ``trace`` with ``profile`` (default: the default profile),
+    ``auto``'s ``candidates`` (default: the profile's) and the tuning changed as given."""
+    profile = profile or load_profile()
     if candidates:
         profile = with_auto_params(profile, candidates=candidates)
     tuning = with_changes(profile.tuning, "bench", **tuning_changes)
     trajectory = builtin_scenario(trace, profile.ts_s, seed=seed)
     return run_simulation(trajectory, profile, tuning, profile.simulation, seed=seed)
+
+
+def modelled_latency_s() -> float:
+    """The default profile's modelled latency (s): tracker plus drive delay, 0.36 s."""
+    model = load_profile().model
+    return round(model.tracker_delay_s + model.drive_delay_s, 6)
 
 
 def corpus_table(seeds: list[int], horizon_s: float | None, candidates: list[str] | None) -> int:
@@ -110,9 +122,7 @@ def latency() -> None:
         "RMSE per normal zone (mm) |"
     )
     print("| --- | --- | --- | --- | --- |")
-    model = load_profile().model
-    fixed = round(model.tracker_delay_s + model.drive_delay_s, 6)  # the modelled 0.36 s
-    for setting in (fixed, "auto"):
+    for setting in (modelled_latency_s(), "auto"):
         run = simulate("paper-sinusoid", 0, predictor="auto", latency_s=setting)
         zones = [z for z in zone_metrics(run) if z["name"].startswith("normal")]
         for axis, (compensated, estimate) in run.latency.items():

@@ -16,23 +16,26 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from itertools import product
+from pathlib import Path
 
-from control_core.profile import Profile, with_changes
-from control_core.signals.breathing import CORPUS
-from control_core.signals.scenarios import builtin_scenario
-from control_core.simulation import run_metrics, run_simulation, zone_metrics
-from server.profiles import load_profile
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # closed_loop's runner in bench/
+
+from bench import closed_loop  # noqa: E402
+from control_core.profile import Profile, with_changes  # noqa: E402
+from control_core.signals.breathing import CORPUS  # noqa: E402
+from control_core.simulation import run_metrics, zone_metrics  # noqa: E402
+from server.profiles import load_profile  # noqa: E402
 
 COMPENSATORS = ("constant", "curve")
 GAIN_FACTORS = (0.85, 1.15)
 
 
 def latencies() -> tuple[float, str]:
-    """The fixed setting (the modelled tracker + drive delay, 0.36 s) and the online one."""
-    model = load_profile().model
-    return round(model.tracker_delay_s + model.drive_delay_s, 6), "auto"
+    """The fixed setting (the modelled 0.36 s) and the online one."""
+    return closed_loop.modelled_latency_s(), "auto"
 
 
 def profile_with(compensator: str, gain_factor: float = 1.0) -> Profile:
@@ -47,9 +50,7 @@ def profile_with(compensator: str, gain_factor: float = 1.0) -> Profile:
 
 def simulate(trace: str, seed: int, compensator: str, latency, gain_factor: float = 1.0):
     profile = profile_with(compensator, gain_factor)
-    tuning = with_changes(profile.tuning, "bench", predictor="auto", latency_s=latency)
-    trajectory = builtin_scenario(trace, profile.ts_s, seed=seed)
-    return run_simulation(trajectory, profile, tuning, profile.simulation, seed=seed)
+    return closed_loop.simulate(trace, seed, profile=profile, predictor="auto", latency_s=latency)
 
 
 def worst_ratio(job: tuple) -> float:

@@ -13,6 +13,8 @@ from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from control_core.piecewise import PiecewiseLinear
+
 AXES: tuple[str, str, str] = ("lat", "long", "vert")
 PLANT_MODELS: tuple[str, ...] = ("linear", "linear-dz", "friction", "nonlinear", "bilinear")
 
@@ -118,6 +120,23 @@ def _check_curve(
         raise ValueError(f"{mm_s_name} must be strictly increasing (the curve is inverted)")
     if volts[0] != 0 or speeds[0] != 0:
         raise ValueError(f"{v_name}, {mm_s_name} must start at (0 V, 0 mm/s)")
+
+
+def _check_curve_fits(c: Compensator, top_mm_s: float, rel_max_v: float) -> None:
+    """Raise ValueError unless the compensator's velocity curve reaches the model's top speed
+    ``top_mm_s`` (mm/s) and asks for it inside the interface (``rel_max_v``, V)."""
+    if c.velocity_curve_mm_s[-1] < top_mm_s - 1e-9:
+        raise ValueError(
+            f"compensator.velocity_curve_mm_s ends at {c.velocity_curve_mm_s[-1]} mm/s, "
+            f"below the model's top speed {top_mm_s:g} mm/s (model.gain_mm_s_per_v * v_max)"
+        )
+    volts_for = PiecewiseLinear(c.velocity_curve_mm_s, c.velocity_curve_v)
+    request_v = c.pos_offset_v + volts_for(top_mm_s)
+    if request_v > rel_max_v + 1e-9:
+        raise ValueError(
+            f"compensator: pos_offset_v + velocity_curve_v at the model's top speed "
+            f"({request_v:g} V) exceeds the interface ({rel_max_v:g} V)"
+        )
 
 
 class Simulation(_Frozen):
@@ -346,12 +365,8 @@ class Profile(_Frozen):
             raise ValueError("compensator: f_pos * v_max + pos_offset_v exceeds the interface")
         if c.f_neg * -i.rel_min + c.neg_offset_v > -i.rel_min + 1e-9:
             raise ValueError("compensator: f_neg * |v_min| + neg_offset_v exceeds the interface")
-        top_mm_s = self.model.gain_mm_s_per_v * i.rel_max
-        if c.velocity_curve_mm_s and c.velocity_curve_mm_s[-1] < top_mm_s - 1e-9:
-            raise ValueError(
-                f"compensator.velocity_curve_mm_s ends at {c.velocity_curve_mm_s[-1]} mm/s, "
-                f"below the model's top speed {top_mm_s:g} mm/s (model.gain_mm_s_per_v * v_max)"
-            )
+        if c.velocity_curve_v:
+            _check_curve_fits(c, self.model.gain_mm_s_per_v * i.rel_max, i.rel_max)
         return self
 
     def samples(self, seconds: float) -> int:

@@ -174,6 +174,7 @@ def test_curve_monotone(u1, u2):
         ((0.0, 0.6), (0.0, 20.0, 41.0), "need the same length"),
         ((0.1, 0.6), (0.0, 41.0), "must start at (0 V, 0 mm/s)"),
         ((0.0, 0.6), (0.0, 39.0), "velocity_curve_mm_s ends at 39.0 mm/s, below the model's top"),
+        ((0.0, 0.7), (0.0, 40.0), "velocity_curve_v at the model's top speed (2.0767 V) exceeds"),
     ],
 )
 def test_bad_curve_is_rejected_naming_the_field(curve_v, curve_mm_s, message):
