@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-from server.control_loop import ControlLoop, new_event_loop, request_realtime_priority
+from server.control_loop import ControlLoop, new_event_loop
+from server.realtime import request_realtime_priority
 
 
 async def probe(duration_s: float, ts_s: float) -> dict:

@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-import os
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -31,6 +29,7 @@ from control_core.reliability import ReliabilityParams, hold_code
 from server.faults import FaultLatch
 from server.hardware.base import AppliedCommand, Drive, DriveCommand, DriveReading, Source
 from server.loop_stats import LoopStats
+from server.realtime import blas_threads, prepare_process_for_deadlines, request_realtime_priority
 from server.retune import ChainInput, InputHistory, replay, warm_chain
 
 EVENT_LOOP_MARGIN_S = 0.002
@@ -41,21 +40,10 @@ notes)."""
 SPIN_S = 0.0006
 """Then it sleeps the thread (which frees the interpreter for the HTTP threads) until this
 long (s) before the deadline, and spins the rest: enough to cover the interpreter's switch
-interval (``SWITCH_INTERVAL_S``) when it wakes."""
+interval (``server.realtime.SWITCH_INTERVAL_S``) when it wakes."""
 
 MISSES_IN_A_ROW_FAULT = 3
 """Consecutive missed ticks that latch a ``deadline_miss`` fault."""
-
-SWITCH_INTERVAL_S = 0.0005
-"""Interpreter thread switch interval (s) while the loop runs: a loop thread that wakes must
-get the interpreter back from the HTTP threads within a fraction of a millisecond, not the
-default 5 ms."""
-
-REALTIME_PRIORITY = 10
-"""SCHED_FIFO priority (1–99) the loop thread asks for, so that other processes on the
-machine cannot preempt it for a time slice (tens of ms on a busy machine, measured); needs
-root or CAP_SYS_NICE. Without it the loop runs at normal priority and says so in
-``/api/status`` (``loop.realtime``)."""
 
 STOP_TIMEOUT_S = 5.0
 """Longest ramp to rest on shutdown before the drive is disabled regardless (s)."""
@@ -149,16 +137,6 @@ def new_event_loop() -> asyncio.AbstractEventLoop:
     return uvloop.new_event_loop()
 
 
-def request_realtime_priority() -> bool:
-    """Put the calling thread under SCHED_FIFO at ``REALTIME_PRIORITY``; False where the
-    system does not allow it."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
-    except (AttributeError, PermissionError, OSError):
-        return False
-    return True
-
-
 class ControlLoop:
     """The compensation chain run at the profile's rate against a drive and a source.
 
@@ -225,7 +203,7 @@ class ControlLoop:
         HardwareError
             If the drive or the source could not be configured or started (re-raised).
         """
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        prepare_process_for_deadlines()
         self._thread = threading.Thread(target=self._thread_main, name="control-loop", daemon=True)
         self._thread.start()
         if not self._started.wait(timeout_s):
@@ -280,6 +258,7 @@ class ControlLoop:
 
     def _thread_main(self) -> None:
         self.stats.realtime = request_realtime_priority()
+        self.stats.blas_threads = blas_threads()
         loop = new_event_loop()
         try:
             loop.run_until_complete(self._run())

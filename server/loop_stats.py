@@ -28,6 +28,7 @@ class LoopStats:
         self._lock = threading.Lock()
         self.ticks = 0
         self.realtime = False
+        self.blas_threads = 0
         self.drive_errors = 0
         self.samples_rejected = 0
         self.deadline_misses = 0
@@ -60,7 +61,7 @@ class LoopStats:
 
     def snapshot(self) -> dict[str, float | int]:
         """The contract's ``loop`` figures plus maxima since start (ms, Hz) and whether the
-        loop thread runs at real-time priority."""
+        loop thread runs at real-time priority, and the BLAS threads it may use."""
         with self._lock:
             n = min(self.ticks, len(self._jitter_ms))
             jitter = self._jitter_ms[:n].copy()
@@ -76,6 +77,7 @@ class LoopStats:
             "step_max_ms": self.step_max_ms,
             "window_ticks": n,
             "realtime": self.realtime,
+            "blas_threads": self.blas_threads,
             "drive_errors": self.drive_errors,
             "samples_rejected": self.samples_rejected,
         }

@@ -113,6 +113,7 @@ def test_status_has_the_loop_figures(live):
         assert key in loop
     assert loop["ticks"] > 0
     assert 40 < loop["rate_hz"] < 55
+    assert loop["blas_threads"] == 1  # server.realtime: many would stall the loop
     assert body["beam"] in ("on", "off")
     assert set(body["axes"]) == {"lat", "long", "vert"}
     assert body["drive"]["state"] == "active"

@@ -49,7 +49,8 @@ the TCP and websocket buffers between it and the server have filled."""
 
 WAKEUP_PROBE = """
 import os, sys, threading, time
-from server.control_loop import ControlLoop, new_event_loop, request_realtime_priority
+from server.control_loop import ControlLoop, new_event_loop
+from server.realtime import request_realtime_priority
 
 ts_s, cpu = float(sys.argv[1]), int(sys.argv[2])
 os.sched_setaffinity(0, {cpu})
