@@ -30,6 +30,11 @@ The drive's rules (status bits of ``STATUS_BITS``):
 Potentiometers: absolute voltage ``start_v + position / mm_per_v`` plus Gaussian noise of std
 ``potentiometer.noise_v``, quantised to the ``adc_bits`` ADC over ``±adc_full_scale_v`` (fine and
 coarse alike; the start voltages are not 0 V, as on a real couch).
+
+Timing: like a real drive, the emulator answers whatever else the machine does. Its physics
+and server threads ask for SCHED_FIFO at ``server.realtime.DEVICE_PRIORITY`` (below the
+control loop's) and the process for a short switch interval; without the permission they run
+at normal priority.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import sys
 import threading
 import time
 from collections import deque
@@ -52,6 +58,7 @@ from control_core.plants import make_couch_model
 from control_core.profile import AXES, PLANT_MODELS, Profile
 from server.hardware.base import HardwareError
 from server.hardware.register_map import STATUS_BITS, InputImage, RegisterMap
+from server.realtime import DEVICE_PRIORITY, SWITCH_INTERVAL_S, request_realtime_priority
 
 HISTORY_COLUMNS = (
     "t",
@@ -220,6 +227,7 @@ class DriveEmulator:
             if self._record.tell() == 0:
                 self._record.write(",".join(HISTORY_COLUMNS) + "\n")
                 self._record.flush()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._t0 = time.perf_counter()
         self._physics_thread = threading.Thread(
             target=self._run_physics, name="drive-emulator-physics", daemon=True
@@ -307,15 +315,17 @@ class DriveEmulator:
     # --- physics thread -------------------------------------------------------------------
 
     def _run_physics(self) -> None:
+        request_realtime_priority(DEVICE_PRIORITY)
         k = flushed = 0
         while not self._stopping.is_set():
             due = int(self.time_s() / self._dt)
-            with self._lock:
-                if due - k > self._max_catch_up:  # skip the stall: the couch holds
-                    k = due - self._max_catch_up
+            if due - k > self._max_catch_up:  # skip the stall: the couch holds
+                k = due - self._max_catch_up
+                with self._lock:
                     self._plant_steps = self._plant_sample(k * self._dt)
-                while k < due:
-                    k += 1
+            while k < due:  # the lock step by step: a catch-up does not hold up the server
+                k += 1
+                with self._lock:
                     self._step(k * self._dt)
             self._updates += 1
             if self._record is not None and self._steps - flushed >= self._flush_every:
@@ -400,6 +410,7 @@ class DriveEmulator:
             self._ready.set()
             return
         self._server, self._loop = server, asyncio.get_running_loop()
+        request_realtime_priority(DEVICE_PRIORITY)
         self._port = server.transport.sockets[0].getsockname()[1]
         self._ready.set()
         await server.serving
