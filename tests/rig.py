@@ -141,18 +141,24 @@ class Rig:
         self.profile = profile
         self.work_dir = data_dir
         self.emulator = EmulatorProcess(data_dir)
-        self.tracker = Tracker(profile, lambda: self.emulator.time_s())
-        args = ["--profile", profile_arg] if profile_arg else []
-        self.serve = ServeProcess(
-            data_dir,
-            extra_args=[
-                "--drive", f"modbus://127.0.0.1:{self.emulator.port}",
-                "--source", f"igtl://127.0.0.1:{self.tracker.port}",
-                *args,
-            ],
-        )  # fmt: skip
-        self.serve.wait_healthy()
-        self.token = self.serve.login("admin", self.serve.admin_password())
+        self.tracker: Tracker | None = None
+        self.serve: ServeProcess | None = None
+        try:
+            self.tracker = Tracker(profile, lambda: self.emulator.time_s())
+            args = ["--profile", profile_arg] if profile_arg else []
+            self.serve = ServeProcess(
+                data_dir,
+                extra_args=[
+                    "--drive", f"modbus://127.0.0.1:{self.emulator.port}",
+                    "--source", f"igtl://127.0.0.1:{self.tracker.port}",
+                    *args,
+                ],
+            )  # fmt: skip
+            self.serve.wait_healthy()
+            self.token = self.serve.login("admin", self.serve.admin_password())
+        except BaseException:  # what started must not run on, loading the rest of the suite
+            self.close()
+            raise
 
     def request(self, method: str, path: str, body=None) -> dict:
         return self.serve.request(method, path, self.token, body)
@@ -236,6 +242,8 @@ class Rig:
         return target + couch, target
 
     def close(self) -> None:
-        self.serve.close()
-        self.tracker.stop()
+        if self.serve is not None:
+            self.serve.close()
+        if self.tracker is not None:
+            self.tracker.stop()
         self.emulator.stop()
