@@ -5,16 +5,20 @@ Phases, each ``--duration`` s of compensation after ``--warmup`` s, in turn: ``s
 with ``--drive sim``) and ``hardware`` (serve with ``--drive modbus://…`` against
 ``couchtrack emulate-drive`` and ``--source igtl://…`` from a pyigtl tracker streaming
 paper-sinusoid at 30 Hz; the rig of ``tests/rig.py``). A latched fault is re-armed and
-counted, so the chain keeps working. Goal: 0 deadline misses.
+counted, so the chain keeps working. Goal: 0 deadline misses. ``--hogs N`` runs N CPU-bound
+processes at normal priority throughout: a busy machine, reproducibly.
 
-Run: .venv/bin/python bench/hardware.py [--duration S] [--warmup S] [--rounds N]
+Run: .venv/bin/python bench/hardware.py [--duration S] [--warmup S] [--rounds N] [--hogs N]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test rig lives in tests/
@@ -24,15 +28,28 @@ from server.profiles import load_profile  # noqa: E402
 from tests.rig import Rig  # noqa: E402
 
 
+@contextlib.contextmanager
+def cpu_hogs(n: int) -> Iterator[None]:
+    """``n`` busy-looping processes at normal priority while the block runs."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        yield
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="measured s per phase")
     parser.add_argument("--warmup", type=float, default=10.0, help="s of compensation first")
     parser.add_argument("--rounds", type=int, default=2, help="sim/hardware pairs")
+    parser.add_argument("--hogs", type=int, default=0, help="CPU-bound processes beside")
     args = parser.parse_args()
     profile = load_profile()
     results: dict[str, list[dict]] = {"sim": [], "hardware": []}
-    with tempfile.TemporaryDirectory(prefix="couchtrack-bench-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="couchtrack-bench-") as tmp, cpu_hogs(args.hogs):
         for k in range(args.rounds):
             for name in results:
                 data = Path(tmp) / f"{name}-{k}"
@@ -42,7 +59,10 @@ def main() -> None:
                 finally:
                     rig.close()
                 print(f"{name} round {k + 1}: {results[name][-1]}", flush=True)
-    print(f"\n{args.rounds} rounds of {args.duration:.0f} s per configuration, medians over rounds")
+    print(
+        f"\n{args.rounds} rounds of {args.duration:.0f} s per configuration, medians over "
+        f"rounds, {args.hogs} CPU-bound processes beside"
+    )
     print("\n| figure | sim drive, built-in source | Modbus drive, OpenIGTLink source |")
     print("| --- | --- | --- |")
     rows = [
