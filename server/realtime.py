@@ -5,8 +5,8 @@ Single-threaded BLAS. OpenBLAS splits even a small solve (the joint ridge predic
 equations, about 50 unknowns) over worker threads, and the calling thread spins until they
 are done. The workers run at normal priority, so any other busy process delays them, and the
 loop thread, real-time priority or not, spins on: measured with two CPU-bound processes
-beside the hardware-in-the-loop rig, single chain steps of 17-113 ms of CPU time, almost all
-of it in that solve, against under 2 ms with one BLAS thread (README, "The loop on a busy
+beside the hardware-in-the-loop rig, that solve alone took 17-113 ms of CPU time in single
+ticks; with one BLAS thread no chain step took more than 11 ms (README, "The loop on a busy
 machine"). At these sizes the extra threads gain nothing.
 """
 
