@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import threading
 
 import numpy as np
@@ -61,7 +62,8 @@ class LoopStats:
 
     def snapshot(self) -> dict[str, float | int]:
         """The contract's ``loop`` figures plus maxima since start (ms, Hz) and whether the
-        loop thread runs at real-time priority, and the BLAS threads it may use."""
+        loop thread runs at real-time priority, the BLAS threads it may use and the objects
+        left out of garbage collection (``server.realtime``)."""
         with self._lock:
             n = min(self.ticks, len(self._jitter_ms))
             jitter = self._jitter_ms[:n].copy()
@@ -78,6 +80,7 @@ class LoopStats:
             "window_ticks": n,
             "realtime": self.realtime,
             "blas_threads": self.blas_threads,
+            "gc_frozen_objects": gc.get_freeze_count(),
             "drive_errors": self.drive_errors,
             "samples_rejected": self.samples_rejected,
         }

@@ -1,5 +1,6 @@
 """What a thread with deadlines asks of the system and of its process (Linux): a SCHED_FIFO
-priority, a short interpreter switch interval and single-threaded BLAS.
+priority, a short interpreter switch interval, single-threaded BLAS, and a frozen start-up
+heap.
 
 Single-threaded BLAS. OpenBLAS splits even a small solve (the joint ridge predictor's normal
 equations, about 50 unknowns) over worker threads, and the calling thread spins until they
@@ -8,10 +9,18 @@ loop thread, real-time priority or not, spins on: measured with two CPU-bound pr
 beside the hardware-in-the-loop rig, that solve alone took 17-113 ms of CPU time in single
 ticks; with one BLAS thread no chain step took more than 11 ms (README, "The loop on a busy
 machine"). At these sizes the extra threads gain nothing.
+
+Frozen start-up heap. A full (generation-2) garbage collection holds the interpreter, in
+whichever thread it runs, for as long as it takes to traverse every tracked object; in the
+serve process (web stack, 3D view, chain) that was 178-233 ms, 9-11 missed ticks and a
+``deadline_miss``, about once a minute under ``bench/serve.py``'s load. Frozen once the
+server is up, those objects are left out of every later collection: 9.5 ms, no miss, in the
+same run length (README, "The loop on a busy machine").
 """
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 
@@ -48,6 +57,14 @@ def prepare_process_for_deadlines() -> None:
     imported, before the deadline thread starts."""
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     threadpool_limits(limits=1, user_api="blas")
+
+
+def freeze_startup_heap() -> None:
+    """Leave every object that exists now out of later garbage collections (``gc.freeze``);
+    call it once the process has built what it keeps for its life. No collection first: it
+    would stall the running loop as long as the ones this avoids (the garbage of start-up,
+    frozen with the rest, is kept once, for the process's life)."""
+    gc.freeze()
 
 
 def blas_threads() -> int:

@@ -128,6 +128,7 @@ def run_serve_command(args: argparse.Namespace) -> int:
 
     from server.api.app import create_app
     from server.auth import create_first_admin
+    from server.realtime import freeze_startup_heap
     from server.runtime import Runtime
 
     settings = settings_from_args(args)
@@ -135,6 +136,7 @@ def run_serve_command(args: argparse.Namespace) -> int:
     password = create_first_admin(runtime.users)
 
     def announce() -> None:
+        freeze_startup_heap()  # the server is up: its start-up objects, out of the collector
         print(banner(settings, runtime.scene.port, password), flush=True)
 
     app = create_app(runtime, on_started=announce)

@@ -7,7 +7,7 @@ import json
 import subprocess
 import sys
 
-from tests.serve_process import REPO
+from tests.serve_process import REPO, ServeProcess
 
 PROBE = """
 import json, sys
@@ -33,3 +33,17 @@ def test_blas_is_limited_to_one_thread_and_the_switch_interval_shortened():
     assert result["before"] >= 1  # OpenBLAS takes one thread per CPU by default
     assert result["after"] == 1
     assert result["switch"] == SWITCH_INTERVAL_S
+
+
+def test_serve_freezes_its_startup_heap(tmp_path):
+    """Once the server is up, its start-up objects are out of the collector's reach (a full
+    collection of them stalled the loop for 178-233 ms)."""
+    serve = ServeProcess(tmp_path)
+    try:
+        serve.wait_healthy()
+        token = serve.login("admin", serve.admin_password())
+        loop = serve.request("GET", "/api/status", token)["loop"]
+    finally:
+        serve.close()
+    assert loop["gc_frozen_objects"] > 100_000  # measured: the web stack, viser, the chain
+    assert loop["blas_threads"] == 1
