@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import gc
 import threading
 
 import numpy as np
@@ -30,6 +29,7 @@ class LoopStats:
         self.ticks = 0
         self.realtime = False
         self.blas_threads = 0
+        self.gc_frozen_objects = 0  # counted once: gc.get_freeze_count() walks them all
         self.drive_errors = 0
         self.samples_rejected = 0
         self.deadline_misses = 0
@@ -80,7 +80,7 @@ class LoopStats:
             "window_ticks": n,
             "realtime": self.realtime,
             "blas_threads": self.blas_threads,
-            "gc_frozen_objects": gc.get_freeze_count(),
+            "gc_frozen_objects": self.gc_frozen_objects,
             "drive_errors": self.drive_errors,
             "samples_rejected": self.samples_rejected,
         }

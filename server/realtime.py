@@ -59,12 +59,14 @@ def prepare_process_for_deadlines() -> None:
     threadpool_limits(limits=1, user_api="blas")
 
 
-def freeze_startup_heap() -> None:
-    """Leave every object that exists now out of later garbage collections (``gc.freeze``);
-    call it once the process has built what it keeps for its life. No collection first: it
-    would stall the running loop as long as the ones this avoids (the garbage of start-up,
-    frozen with the rest, is kept once, for the process's life)."""
+def freeze_startup_heap() -> int:
+    """Leave every object that exists now out of later garbage collections (``gc.freeze``)
+    and return how many there are; call it once the process has built what it keeps for its
+    life. No collection first: it would stall the running loop as long as the ones this
+    avoids (the garbage of start-up, frozen with the rest, is kept once, for the process's
+    life). The count walks every frozen object (4 ms for 140 000): ask for it once."""
     gc.freeze()
+    return gc.get_freeze_count()
 
 
 def blas_threads() -> int:

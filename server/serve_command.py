@@ -136,7 +136,8 @@ def run_serve_command(args: argparse.Namespace) -> int:
     password = create_first_admin(runtime.users)
 
     def announce() -> None:
-        freeze_startup_heap()  # the server is up: its start-up objects, out of the collector
+        # the server is up: its start-up objects, out of the collector's reach
+        runtime.loop.stats.gc_frozen_objects = freeze_startup_heap()
         print(banner(settings, runtime.scene.port, password), flush=True)
 
     app = create_app(runtime, on_started=announce)
