@@ -3,7 +3,7 @@ priority, a short interpreter switch interval, single-threaded BLAS, and a froze
 heap.
 
 Single-threaded BLAS. OpenBLAS splits even a small solve (the joint ridge predictor's normal
-equations, about 50 unknowns) over worker threads, and the calling thread spins until they
+equations, 96 unknowns) over worker threads, and the calling thread spins until they
 are done. The workers run at normal priority, so any other busy process delays them, and the
 loop thread, real-time priority or not, spins on: measured with two CPU-bound processes
 beside the hardware-in-the-loop rig, that solve alone took 17-113 ms of CPU time in single
@@ -15,7 +15,9 @@ whichever thread it runs, for as long as it takes to traverse every tracked obje
 serve process (web stack, 3D view, chain) that was 178-233 ms, 9-11 missed ticks and a
 ``deadline_miss``, about once a minute under ``bench/serve.py``'s load. Frozen once the
 server is up, those objects are left out of every later collection: 9.5 ms, no miss, in the
-same run length (README, "The loop on a busy machine").
+same run length (README, "The loop on a busy machine"). A frozen object that is dropped
+later is freed by reference counting only, so a reference cycle among them (the start-up
+chain's, after a retune) is kept: once, not growing.
 """
 
 from __future__ import annotations
@@ -71,5 +73,5 @@ def freeze_startup_heap() -> int:
 
 def blas_threads() -> int:
     """The most threads any loaded BLAS library may use (0 when none is loaded)."""
-    return max((lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"),
-               default=0)  # fmt: skip
+    counts = [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+    return max(counts, default=0)
