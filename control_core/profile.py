@@ -130,7 +130,7 @@ def _check_curve_fits(c: Compensator, top_mm_s: float, rel_max_v: float) -> None
             f"compensator.velocity_curve_mm_s ends at {c.velocity_curve_mm_s[-1]} mm/s, "
             f"below the model's top speed {top_mm_s:g} mm/s (model.gain_mm_s_per_v * v_max)"
         )
-    volts_for = PiecewiseLinear(c.velocity_curve_mm_s, c.velocity_curve_v)
+    volts_for = PiecewiseLinear(c.velocity_curve_v, c.velocity_curve_mm_s).inverse()
     request_v = c.pos_offset_v + volts_for(top_mm_s)
     if request_v > rel_max_v + 1e-9:
         raise ValueError(

@@ -33,8 +33,9 @@ coarse alike; the start voltages are not 0 V, as on a real couch).
 
 Timing: like a real drive, the emulator answers whatever else the machine does. Its physics
 and server threads ask for SCHED_FIFO at ``server.realtime.DEVICE_PRIORITY`` (below the
-control loop's) and the process for a short switch interval; without the permission they run
-at normal priority.
+control loop's) and the process for the loop's process settings
+(``server.realtime.prepare_process_for_deadlines``); without the permission they run at
+normal priority.
 """
 
 from __future__ import annotations
@@ -42,7 +43,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import sys
 import threading
 import time
 from collections import deque
@@ -58,7 +58,11 @@ from control_core.plants import make_couch_model
 from control_core.profile import AXES, PLANT_MODELS, Profile
 from server.hardware.base import HardwareError
 from server.hardware.register_map import STATUS_BITS, InputImage, RegisterMap
-from server.realtime import DEVICE_PRIORITY, SWITCH_INTERVAL_S, request_realtime_priority
+from server.realtime import (
+    DEVICE_PRIORITY,
+    prepare_process_for_deadlines,
+    request_realtime_priority,
+)
 
 HISTORY_COLUMNS = (
     "t",
@@ -227,7 +231,7 @@ class DriveEmulator:
             if self._record.tell() == 0:
                 self._record.write(",".join(HISTORY_COLUMNS) + "\n")
                 self._record.flush()
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        prepare_process_for_deadlines()
         self._t0 = time.perf_counter()
         self._physics_thread = threading.Thread(
             target=self._run_physics, name="drive-emulator-physics", daemon=True
