@@ -41,7 +41,7 @@ RELIABILITY_MEMORY_S = 4.0
 """Memory (s) of the running prediction error and target motion the reliability rule uses."""
 
 ENGAGE_S = 1.0
-"""Time (s) over which the reference blends from the couch position into compensation when
+"""Time (s) over which the reference blends from where the couch was into compensation when
 compensation starts or resumes: no jolt for the patient."""
 
 HOME_SPEED_MM_S = 5.0
@@ -202,6 +202,7 @@ class AxisChain:
     ) -> None:
         ts = profile.ts_s
         self._ts = ts
+        self._engage_step = ts / ENGAGE_S
         self._model = from_profile(profile.model, ts)
         tracker, delay = timing(profile, tuning)
         self._tracker_delay = tracker
@@ -247,9 +248,9 @@ class AxisChain:
         self._marker_hold = profile.samples(profile.model.marker_hold_s)
         self._couch_then = np.zeros(tracker + 1)  # measured couch positions, a ring
         self._newest = 0
-        self._engaged = 0.0  # blend weight of the compensation reference, 0..1
+        self._engaged = 0.0  # time into the blend-in, as a fraction of ENGAGE_S
+        self._engaged_from = 0.0  # couch position (mm) when the blend started
         self._compensated = False  # the last tick compensated with the whole reference
-        self._engage_step = ts / ENGAGE_S
 
     def _use_drive_delay(self, drive_delay: int) -> None:
         """Model a drive delay d (samples): the controller plans with d commands pending,
@@ -266,9 +267,9 @@ class AxisChain:
         self._leads = np.arange(
             self._latency_samples + 1, self._latency_samples + self._horizon + 1
         )
-        self._home_steps = (
-            HOME_SPEED_MM_S * self._ts * np.arange(drive_delay + 1, drive_delay + 1 + self._horizon)
-        )
+        ahead = np.arange(drive_delay + 1, drive_delay + 1 + self._horizon)  # ticks from now
+        self._home_steps = HOME_SPEED_MM_S * self._ts * ahead
+        self._engage_ahead = self._engage_step * ahead
 
     @property
     def latency_estimate(self) -> LatencyEstimate:
@@ -330,9 +331,11 @@ class AxisChain:
             enabled and not home and marker_held and prediction_ok and self._last_sample is not None
         )
         if compensating:
+            if self._engaged == 0.0:
+                self._engaged_from = position
             self._engaged = min(1.0, self._engaged + self._engage_step)
-            if self._engaged < 1.0:  # blend in from where the couch was when it started
-                reference = self._engaged * reference + (1.0 - self._engaged) * position
+            if self._engaged < 1.0:
+                reference = self._blend_in(reference)
             measured_reference = -self._last_sample
         else:  # holding: back to where compensation started, slowly
             self._engaged = 0.0
@@ -404,6 +407,17 @@ class AxisChain:
         if sample_mm is None:
             return math.nan
         return sample_mm + float(self._couch_then[(self._newest + 1) % len(self._couch_then)])
+
+    def _blend_in(self, reference_mm: np.ndarray) -> np.ndarray:
+        """The couch reference (mm) during the blend-in: from where the couch was when the
+        blend started to the compensation reference. The weight rises over ``ENGAGE_S`` as
+        ``3 s^2 - 2 s^3`` of the time ``s`` (0..1) of each instant the reference is for, so
+        the blend starts and ends without a step in velocity, every tick's plan sees the
+        same blend at the same instant, and the controller steers the couch along it rather
+        than towards where the couch already is."""
+        s = np.minimum(self._engaged + self._engage_ahead, 1.0)
+        weight = s * s * (3.0 - 2.0 * s)
+        return self._engaged_from + weight * (reference_mm - self._engaged_from)
 
     def _home_reference(self, position_mm: float) -> np.ndarray:
         """Couch reference from ``position_mm`` back to 0 at ``HOME_SPEED_MM_S`` (mm)."""

@@ -1,10 +1,12 @@
 """The chain's timing convention, limits and fault latch, end to end with a matched plant."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from variants import noiseless, without_dead_zone_inverse
 
-from control_core.chain import AxisChain, ChainConfigError, CouchChain
+from control_core.chain import ENGAGE_S, AxisChain, ChainConfigError, CouchChain
 from control_core.controller import ControlOutput
 from control_core.profile import with_changes
 from control_core.signals.trajectory import Trajectory, Zone
@@ -152,3 +154,29 @@ def test_gating_holds_the_beam_while_the_marker_is_lost(profile):
         chain.step(np.zeros(1), np.array([0.0]), True)
     assert chain.step(np.zeros(1), np.array([0.0]), True).beam_on
     assert not chain.step(np.zeros(1), None, True).beam_on
+
+
+def test_blend_in_steers_from_where_the_couch_was_to_compensation(profile):
+    """Compensation switched on at 4 s with the couch at rest 5 mm from compensating a
+    5 mm/s ramp. The reference starts at the couch (no jump); over ENGAGE_S the couch
+    follows the smooth blend from there to compensation, residual (1 - w) * target with w
+    the blend weight (measured 3.76 mm RMS, the exact blend 3.82; the blend towards where
+    the couch already was, before 2026-12-21, left 4.32), and then compensates exactly."""
+    p = matched(profile)
+    setup = with_changes(
+        p.simulation, "test", plant="linear", extra_lag_s=0.0, tracker_noise_mm=0.0
+    )
+    trajectory = ramp(p, duration_s=8.0)
+    trajectory = dataclasses.replace(trajectory, compensate=trajectory.t_s >= 4.0)
+    run = run_simulation(trajectory, p, p.tuning, setup)
+    first = int(np.argmax(run.compensating))
+    assert run.trajectory.t_s[first] == pytest.approx(4.0)
+    gap = abs(run.error_mm[first, 0])
+    assert gap > 4.9
+    assert abs(run.reference_mm[first, 0] - run.couch_mm[first, 0]) < 0.05 * gap  # no jump
+    n = p.samples(ENGAGE_S)
+    s = np.arange(n) / n
+    exact = (1.0 - s * s * (3.0 - 2.0 * s)) * run.target_mm[first : first + n, 0]
+    blend = run.error_mm[first : first + n, 0]
+    assert np.sqrt(np.mean(blend**2)) < 1.05 * np.sqrt(np.mean(exact**2))
+    assert np.abs(run.error_mm[first + n :, 0]).max() < 0.1
