@@ -114,6 +114,19 @@ def score_axis(
     )
 
 
+def tracker_samples(
+    trajectory: Trajectory, noise_mm: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The truth and the tracker's samples of it (mm), one column per moving axis: the
+    truth plus white noise of std ``noise_mm``, drawn from ``seed`` one axis after another."""
+    rng = np.random.default_rng(seed)
+    truth = trajectory.target_mm[:, [AXES.index(axis) for axis in trajectory.moving_axes]]
+    samples = np.column_stack(
+        [t + rng.normal(0.0, noise_mm, t.shape) if noise_mm else t for t in truth.T]
+    )
+    return truth, samples
+
+
 def evaluate(
     name: str,
     profile: Profile,
@@ -139,13 +152,9 @@ def evaluate(
     if lead < 1:
         raise ValueError(f"latency {latency_s} s is less than one sample")
     profile = auto_scored_at(profile, latency_s)
-    rng = np.random.default_rng(seed)
     first = profile.samples(warmup_s)
     moving = trajectory.moving_axes
-    truth = trajectory.target_mm[:, [AXES.index(axis) for axis in moving]]
-    samples = np.column_stack(  # one axis after the other, as the noise was always drawn
-        [t + rng.normal(0.0, noise_mm, t.shape) if noise_mm else t for t in truth.T]
-    )
+    truth, samples = tracker_samples(trajectory, noise_mm, seed)
     predicted, cost = forecasts(name, profile, samples, trajectory.valid, lead, clock)
     axes = {
         axis: score_axis(truth[:, i], predicted[:, i], trajectory.valid, lead, first)
