@@ -51,9 +51,8 @@ def hindsight_ridge_3d(
     lags = binned_lags(params, profile.ts_s)  # (taps, window), oldest sample first
     lead, window = profile.samples(latency_s), lags.shape[1]
     truth, samples = tracker_samples(trajectory, noise_mm, seed)
-    features = (sliding_window_view(samples, window, axis=0) @ lags.T).reshape(
-        len(samples) - window + 1, -1
-    )[: len(samples) - window + 1 - lead]
+    windows = sliding_window_view(samples[: len(samples) - lead], window, axis=0)
+    features = (windows @ lags.T).reshape(len(windows), -1)  # every axis' taps, one row a pair
     latest = np.arange(window - 1, len(samples) - lead)  # tick of each pair's newest sample
     seen = sliding_window_view(trajectory.valid, window + lead).all(axis=1)
     pairs = seen & (latest >= profile.samples(warmup_s))
