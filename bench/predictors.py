@@ -22,7 +22,7 @@ from control_core.predictors import PREDICTORS
 from control_core.predictors.auto import with_auto_params
 from control_core.predictors.base import params_from_profile
 from control_core.predictors.history import binned_lags
-from control_core.predictors.ridge import RIDGE_FLOOR, RidgeParams
+from control_core.predictors.ridge import RidgeParams, solve_ridge
 from control_core.profile import Profile
 from control_core.signals.breathing import CORPUS
 from control_core.signals.scenarios import builtin_scenario
@@ -57,9 +57,7 @@ def hindsight_ridge_3d(
     seen = sliding_window_view(trajectory.valid, window + lead).all(axis=1)
     pairs = seen & (latest >= profile.samples(warmup_s))
     x, k = features[pairs], latest[pairs]
-    gram = x.T @ x
-    gram += (params.regularisation * np.trace(gram) / len(gram) + RIDGE_FLOOR) * np.eye(len(gram))
-    weights = np.linalg.solve(gram, x.T @ (samples[k + lead] - samples[k]))
+    weights = solve_ridge(x.T @ x, x.T @ (samples[k + lead] - samples[k]), params.regularisation)
     error = samples[k] + x @ weights - truth[k + lead]
     delayed = truth[k] - truth[k + lead]
     return float(np.max(np.sqrt(np.mean(error**2, axis=0) / np.mean(delayed**2, axis=0))))

@@ -121,23 +121,28 @@ class RidgeMoments:
         return True
 
     def solve(self, regularisation: float) -> np.ndarray:
-        """Ridge weights, shape (d, outputs), with the ridge ``regularisation`` times the
-        mean diagonal of the Gram matrix (plus :data:`RIDGE_FLOOR`).
-
-        Raises
-        ------
-        numpy.linalg.LinAlgError
-            If the regularised normal equations are singular.
-        """
+        """Ridge weights of the folded moments, shape (d, outputs) (:func:`solve_ridge`)."""
         d = self._d
-        gram, cross = self._moments[:, :d], self._moments[:, d:]
-        ridge = regularisation * np.trace(gram) / d + RIDGE_FLOOR
-        # LAPACK's gesv, as np.linalg.solve calls it, without numpy's gufunc overhead
-        # (half the cost at d = 32, 60 leads)
-        _, _, solution, info = lapack.dgesv(gram + ridge * np.eye(d), cross)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"ridge: normal equations singular (dgesv info {info})")
-        return solution
+        return solve_ridge(self._moments[:, :d], self._moments[:, d:], regularisation)
+
+
+def solve_ridge(gram: np.ndarray, cross: np.ndarray, regularisation: float) -> np.ndarray:
+    """Weights ``w`` of ``(gram + ridge I) w = cross``, shape (d, outputs), with the ridge
+    ``regularisation`` times the mean diagonal of ``gram`` (d x d) plus :data:`RIDGE_FLOOR`.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If the regularised normal equations are singular.
+    """
+    d = len(gram)
+    ridge = regularisation * np.trace(gram) / d + RIDGE_FLOOR
+    # LAPACK's gesv, as np.linalg.solve calls it, without numpy's gufunc overhead
+    # (half the cost at d = 32, 60 leads)
+    _, _, solution, info = lapack.dgesv(gram + ridge * np.eye(d), cross)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"ridge: normal equations singular (dgesv info {info})")
+    return solution
 
 
 class RidgePredictor(LinearLeadPredictor):
